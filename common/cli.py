@@ -1,0 +1,153 @@
+"""``teleop``: the testbed's command line (sim, review, bounds, bench, scenarios)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from common.errors import TeleopError
+from common.predictors import PREDICTORS
+
+
+def _run_dir(out: str | None, scenario: str, predictor: str) -> Path:
+    if out:
+        return Path(out)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("logs") / f"{stamp}-{Path(scenario).stem}-{predictor}"
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from common.lockstep import run_lockstep
+    from common.review import format_table, review
+    from common.scenario import load_scenario
+
+    sc = load_scenario(args.scenario, args.set)
+    out = _run_dir(args.out, args.scenario, args.predictor)
+    print(f"lock-step run: scenario {sc.name}, predictor {args.predictor}, "
+          f"{sc.duration_s:g} s -> {out}")
+    res = run_lockstep(sc, args.predictor, out, progress=True)
+    metrics = review(out)
+    metrics["lockstep"] = {"wall_s": res.wall_s, "realtime_factor": res.realtime_factor,
+                           "sent": res.sent, "lost": res.lost}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    print(format_table(metrics))
+    print(f"wrote {out}/master.mcap, {out}/slave.mcap, {out}/metrics.json")
+    return 0
+
+
+def cmd_review(args: argparse.Namespace) -> int:
+    from common.review import format_table, parse_window, review
+
+    metrics = review(Path(args.run), parse_window(args.window))
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(f"review of {args.run}")
+        print(format_table(metrics))
+    return 0
+
+
+def cmd_bounds(args: argparse.Namespace) -> int:
+    from common.bounds import scenario_bounds
+    from common.scenario import load_scenario
+
+    b = scenario_bounds(load_scenario(args.scenario, args.set))
+    if args.json:
+        print(json.dumps(b, indent=2))
+        return 0
+    print(f"Lemma 2 / Lemma 3 bounds for {args.scenario} "
+          f"(T_m = {b['delays_s']['m2s']:g} s, T_s = {b['delays_s']['s2m']:g} s)")
+    print(f"  ||rtilde_md|| <= {b['pred_err_md']:.4f}   (Lemma 2, eq. 20)")
+    print(f"  ||rtilde_sd|| <= {b['pred_err_sd']:.4f}   (Lemma 2, eq. 21)")
+    print(f"  ||q_m - q_s|| <= {b['pos_err']:.4f}   (Lemma 3, eq. 25)")
+    print(f"  ||qd_m - qd_s|| <= {b['vel_err']:.4f}   (Lemma 3, eq. 25)")
+    for ch in b["lmi"]:
+        eig = ", ".join(f"{e:.3g}" for e in ch["eigenvalues"])
+        print(f"  joint {ch['joint'] + 1}: LMI at p = {ch['p']:.4g} has eigenvalues [{eig}] "
+              f"({'negative definite' if ch['negative_definite'] else 'NOT negative definite'})"
+              f", C_j = {ch['C_numeric']:.6g} (closed form {ch['C_closed_form']:.6g})")
+    return 0 if b["lmi_ok"] else 1
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from common import bench
+
+    if args.what == "sim":
+        result = bench.bench_sim(args.scenario, args.predictor, args.repeats)
+    else:  # pragma: no cover - argparse restricts choices
+        raise SystemExit(f"unknown benchmark {args.what}")
+    bench.write_json(result, Path(args.output) if args.output else None)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        bench.print_table(result)
+    return 0
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from common.scenario import bundled_scenarios, load_scenario
+
+    for name in bundled_scenarios():
+        print(f"  {name:<16} {load_scenario(name).description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="teleop", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    predictors = sorted(PREDICTORS)
+
+    def scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--scenario", default="paper-sim",
+                       help="bundled scenario name or TOML file (default paper-sim)")
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override one scenario value, e.g. link.m2s.delay_ms=300")
+
+    p = sub.add_parser("sim", help="lock-step simulation (one process, simulated time)")
+    scenario_args(p)
+    p.add_argument("--predictor", default="proposed", choices=predictors)
+    p.add_argument("--out", help="run folder (default logs/<time>-<scenario>-<predictor>)")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("review", help="metrics of a run folder from its MCAP logs")
+    p.add_argument("run", help="run folder holding master.mcap and slave.mcap")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--window", help="START:END in seconds, e.g. 5.5:15")
+    p.set_defaults(func=cmd_review)
+
+    p = sub.add_parser("bounds", help="Lemma 2 / Lemma 3 bounds of a scenario")
+    scenario_args(p)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bounds)
+
+    p = sub.add_parser("bench", help="benchmarks (JSON + table)")
+    p.add_argument("what", choices=["sim"])
+    p.add_argument("--scenario", default="paper-sim")
+    p.add_argument("--predictor", default="proposed", choices=predictors)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    p.add_argument("--output", help="also write the JSON to this file")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("scenarios", help="list the bundled scenarios")
+    p.set_defaults(func=cmd_scenarios)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (TeleopError, FileNotFoundError) as exc:
+        print(f"teleop {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"teleop {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""Environment models on the slave side: what produces tau_env in eq. (2).
+
+An environment is attached to the slave's PyBullet world and, after every physics
+step, reports the measured environment torque tau_env (the torque the slave applies
+to the environment). Selected by ``kind`` in the scenario's ``[environment]`` table.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from common.operators import config_from_dict
+
+
+class Environment(ABC):
+    kind: ClassVar[str]
+    config_cls: ClassVar[type]
+
+    def __init__(self, config: Any) -> None:
+        self.cfg = config
+
+    def attach(self, arm: Any) -> None:
+        """Add bodies to the slave arm's world (called once)."""
+
+    @abstractmethod
+    def measure(self, q: list[float], qd: list[float]) -> list[float]:
+        """tau_env at the current state (N m per joint)."""
+
+    def contact_info(self) -> dict[str, float]:
+        """Extra per-tick diagnostics to log (contact flag, penetration...)."""
+        return {}
+
+
+ENVIRONMENTS: dict[str, type[Environment]] = {}
+
+
+def register_environment(cls: type[Environment]) -> type[Environment]:
+    ENVIRONMENTS[cls.kind] = cls
+    return cls
+
+
+def make_environment(table: dict[str, Any]) -> Environment:
+    table = dict(table)
+    kind = table.pop("kind", "free")
+    if kind not in ENVIRONMENTS:
+        raise ValueError(
+            f"[environment] kind {kind!r} unknown; choose one of {sorted(ENVIRONMENTS)}")
+    cls = ENVIRONMENTS[kind]
+    return cls(config_from_dict(cls.config_cls, table, f"[environment] kind={kind}"))
+
+
+@dataclass(frozen=True)
+class FreeSpaceConfig:
+    n_joints: int = 2
+
+
+@register_environment
+class FreeSpace(Environment):
+    """Free motion: nothing to touch, tau_env = 0 (the paper's Section VI)."""
+
+    kind = "free"
+    config_cls = FreeSpaceConfig
+
+    def measure(self, q: list[float], qd: list[float]) -> list[float]:
+        return [0.0] * self.cfg.n_joints

@@ -1,0 +1,179 @@
+"""Scenario files (TOML): every parameter of a run, with command-line overrides.
+
+A scenario is either a bundled name (``paper-sim``; see ``common/scenarios/``) or a
+path to a TOML file. Single values can be overridden with ``KEY=VALUE`` strings such as
+``link.m2s.delay_ms=300`` or ``control.k=[5.0,3.0]`` (VALUE is parsed as TOML, falling
+back to a plain string).
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from common.errors import ScenarioError
+from common.node import NodeConfig
+from common.params import ControlParams
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+TOP_KEYS = {"name", "description", "duration_s", "seed", "control", "master", "slave",
+            "operator", "environment", "link", "bounds", "run"}
+ARM_KEYS = {"q0", "theta_hat0"}
+
+
+def bundled_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(data: dict[str, Any], item: str) -> None:
+    """Set ``a.b.c=value`` in the nested scenario dict (creating tables as needed)."""
+    if "=" not in item:
+        raise ScenarioError(f"override {item!r} must look like KEY=VALUE, e.g. "
+                            "link.m2s.delay_ms=300")
+    key, text = item.split("=", 1)
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts or parts[0] not in TOP_KEYS:
+        raise ScenarioError(f"override {item!r}: unknown top-level key {parts[:1]}; "
+                            f"allowed: {sorted(TOP_KEYS)}")
+    node = data
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ScenarioError(f"override {item!r}: {p!r} is not a table")
+    node[parts[-1]] = _parse_value(text.strip())
+
+
+def load_scenario_dict(name_or_path: str, overrides: list[str] | None = None) -> dict[str, Any]:
+    """Read a bundled or user scenario and apply overrides (raw dict)."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not path.exists():
+        raise ScenarioError(f"scenario {name_or_path!r} not found: give a TOML file path or "
+                            f"one of the bundled names: {', '.join(bundled_scenarios())}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from None
+    data = copy.deepcopy(data)
+    for item in overrides or []:
+        apply_override(data, item)
+    unknown = set(data) - TOP_KEYS
+    if unknown:
+        raise ScenarioError(f"scenario {path}: unknown key(s) {sorted(unknown)}; "
+                            f"allowed: {sorted(TOP_KEYS)}")
+    data.setdefault("name", path.stem)
+    return data
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Tables of swappable parts stay dicts for their registries."""
+
+    name: str
+    description: str
+    duration_s: float
+    seed: int
+    control: ControlParams
+    q0: dict[str, tuple[float, float]]
+    theta_hat0: dict[str, tuple[float, float, float]]
+    operator: dict[str, Any]
+    environment: dict[str, Any]
+    link: dict[str, dict[str, Any]]
+    bounds: dict[str, Any]
+    run: dict[str, Any]
+    raw: dict[str, Any]
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.duration_s / self.control.dt))
+
+    def nominal_delay_steps(self, direction: str) -> int:
+        """Base delay of a link direction ('m2s' or 's2m') in ticks, at t = 0."""
+        from netem import LinkConfig, build_link
+
+        link = build_link(LinkConfig.from_dict(self.link.get(direction, {})), seed=0)
+        return int(round(link.nominal_delay_s(0.0) / self.control.dt))
+
+    def node_config(self, role: str, predictor: str) -> NodeConfig:
+        peer = "slave" if role == "master" else "master"
+        # the peer measures the delay of *our* messages: m2s for the master's
+        direction = "m2s" if role == "master" else "s2m"
+        return NodeConfig(role=role, params=self.control, predictor=predictor,
+                          q0=self.q0[role], peer_q0=self.q0[peer],
+                          theta_hat0=self.theta_hat0[role],
+                          max_delay_steps=int(self.run.get("max_delay_steps", 4000)),
+                          nominal_peer_delay_steps=self.nominal_delay_steps(direction))
+
+
+def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple) or len(value) != n:
+        raise ScenarioError(f"{where} must be a list of {n} numbers, got {value!r}")
+    try:
+        return tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{where} must be a list of {n} numbers, got {value!r}") from None
+
+
+def load_scenario(name_or_path: str, overrides: list[str] | None = None) -> Scenario:
+    """Load, override and validate a scenario (clear ScenarioError on bad values)."""
+    data = load_scenario_dict(name_or_path, overrides)
+    try:
+        control = ControlParams(**data.get("control", {}))
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"[control]: {exc}") from None
+    q0, theta = {}, {}
+    for role in ("master", "slave"):
+        table = data.get(role, {})
+        unknown = set(table) - ARM_KEYS
+        if unknown:
+            raise ScenarioError(f"[{role}]: unknown key(s) {sorted(unknown)}; allowed "
+                                f"{sorted(ARM_KEYS)}")
+        q0[role] = _vector(f"[{role}] q0", table.get("q0", [0.0, 0.5]), 2)
+        theta[role] = _vector(f"[{role}] theta_hat0", table.get("theta_hat0",
+                                                                 [0.08, 0.01, 0.01]), 3)
+    duration = data.get("duration_s", 15.0)
+    if not isinstance(duration, int | float) or not 0 < duration <= 3600:
+        raise ScenarioError(f"duration_s must be a number in (0, 3600] s, got {duration!r}")
+    seed = data.get("seed", 1)
+    if not isinstance(seed, int):
+        raise ScenarioError(f"seed must be an integer, got {seed!r}")
+    link = data.get("link", {})
+    unknown = set(link) - {"m2s", "s2m"}
+    if unknown:
+        raise ScenarioError(f"[link]: unknown direction(s) {sorted(unknown)}; use m2s, s2m")
+    from netem import LinkConfig
+
+    for direction in ("m2s", "s2m"):
+        try:
+            LinkConfig.from_dict(link.get(direction, {}))
+        except ValueError as exc:
+            raise ScenarioError(f"[link.{direction}]: {exc}") from None
+    from common.environments import make_environment
+    from common.operators import make_operator
+
+    try:
+        make_operator(data.get("operator", {}))
+        make_environment(data.get("environment", {}))
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    return Scenario(name=str(data.get("name")), description=str(data.get("description", "")),
+                    duration_s=float(duration), seed=seed, control=control, q0=q0,
+                    theta_hat0=theta, operator=data.get("operator", {}),
+                    environment=data.get("environment", {}), link=link,
+                    bounds=data.get("bounds", {}), run=data.get("run", {}), raw=data)
