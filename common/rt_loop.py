@@ -1,0 +1,211 @@
+"""Fixed-rate loop timing for the 1 kHz master and slave loops.
+
+- :class:`RateLoop` wakes on absolute deadlines ``t0 + k * period`` (sleep until about
+  ``spin_ns`` before the deadline, then busy-spin on CLOCK_MONOTONIC), so it never drifts;
+  it records each tick's lateness and counts missed ticks.
+- :class:`LatenessStats` stores lateness samples in a preallocated array (one store per
+  tick) and computes percentiles only when asked.
+- :func:`try_realtime` asks for SCHED_FIFO and degrades gracefully where not permitted.
+- :func:`freeze_gc` collects and freezes the heap once long-lived state is built.
+- :func:`cpu_times` / :func:`steal_time_fraction` read hypervisor steal time from
+  ``/proc/stat`` before and after a run, to report (not hide) what the host took.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+
+import numpy as np
+
+_now = time.monotonic_ns  # CLOCK_MONOTONIC, system-wide on Linux
+
+
+class LatenessStats:
+    """Accumulator of per-tick lateness (ns) plus the number of missed ticks.
+
+    ``record`` is one array store; when more than ``capacity`` ticks are recorded the
+    oldest samples are overwritten (ring) but ``count`` and ``max_ns`` stay exact.
+    """
+
+    def __init__(self, capacity: int = 600_000) -> None:
+        self._buf = np.zeros(max(1, int(capacity)), dtype=np.int64)
+        self.count = 0
+        self.missed = 0
+        self.max_ns = 0
+
+    def record(self, lateness_ns: int) -> None:
+        """Store one tick's lateness in ns."""
+        self._buf[self.count % self._buf.shape[0]] = lateness_ns
+        self.count += 1
+        if lateness_ns > self.max_ns:
+            self.max_ns = lateness_ns
+
+    def add_missed(self, n: int) -> None:
+        """Count ``n`` ticks that were skipped."""
+        self.missed += n
+
+    def samples_ns(self) -> np.ndarray:
+        """The stored lateness samples (the newest ``capacity`` of them), unordered."""
+        return self._buf[: min(self.count, self._buf.shape[0])].copy()
+
+    def summary(self) -> dict[str, float | int]:
+        """Lateness percentiles in microseconds, max, missed ticks and their fraction."""
+        s = self.samples_ns()
+        total = self.count + self.missed
+        out: dict[str, float | int] = {
+            "ticks": self.count,
+            "missed": self.missed,
+            "missed_frac": self.missed / total if total else 0.0,
+            "max_us": self.max_ns / 1e3,
+        }
+        if s.size:
+            p50, p99, p999 = np.percentile(s, [50.0, 99.0, 99.9])
+            out.update(p50_us=float(p50) / 1e3, p99_us=float(p99) / 1e3, p999_us=float(p999) / 1e3)
+        else:
+            out.update(p50_us=0.0, p99_us=0.0, p999_us=0.0)
+        return out
+
+
+class RateLoop:
+    """Absolute-deadline rate loop.
+
+    Tick ``k`` is due at ``t0 + k * period_ns``. :meth:`wait` sleeps until
+    ``deadline - spin_ns``, spins to the deadline, records ``now - deadline`` and returns
+    ``k``. If the caller comes back later than one full period past a deadline, the
+    ticks whose deadlines have passed are skipped (counted in ``missed``) and the newest
+    passed one is returned at once, so ``k`` always tracks wall time:
+    ``t0 + k * period <= now < t0 + (k + 1) * period`` right after a late tick.
+    Callers see skipped ticks as jumps in ``k``.
+
+    Usage::
+
+        loop = RateLoop()
+        loop.start()
+        while running:
+            k = loop.wait()
+            step(k)
+        print(loop.stats.summary())
+    """
+
+    def __init__(
+        self, period_ns: int = 1_000_000, spin_ns: int = 200_000, capacity: int = 600_000
+    ) -> None:
+        if period_ns <= 0:
+            raise ValueError("period_ns must be > 0")
+        self.period_ns = int(period_ns)
+        self.spin_ns = max(0, int(spin_ns))
+        self.stats = LatenessStats(capacity)
+        self.t0_ns = 0
+        self.k = -1
+        self._started = False
+
+    @property
+    def missed(self) -> int:
+        """Number of skipped ticks so far."""
+        return self.stats.missed
+
+    def start(self, t0_ns: int | None = None) -> None:
+        """Set tick 0's deadline (default: now); the first :meth:`wait` returns tick 0."""
+        self.t0_ns = _now() if t0_ns is None else int(t0_ns)
+        self.k = -1
+        self._started = True
+
+    def deadline_ns(self, k: int) -> int:
+        """CLOCK_MONOTONIC deadline of tick ``k``."""
+        return self.t0_ns + k * self.period_ns
+
+    def wait(self) -> int:
+        """Block until the next tick is due and return its index."""
+        if not self._started:
+            self.start()
+        period = self.period_ns
+        k = self.k + 1
+        deadline = self.t0_ns + k * period
+        now = _now()
+        late = now - deadline
+        if late >= period:  # more than one period late: skip to the newest passed deadline
+            skip = late // period
+            self.stats.add_missed(skip)
+            k += skip
+            deadline += skip * period
+        elif late < 0:
+            coarse = deadline - self.spin_ns - now
+            if coarse > 0:
+                time.sleep(coarse * 1e-9)
+            while (now := _now()) < deadline:
+                pass
+        self.stats.record(now - deadline)
+        self.k = k
+        return k
+
+
+def try_realtime(priority: int = 50) -> str:
+    """Try to switch this process to SCHED_FIFO at ``priority``; never raises.
+
+    Returns a one-line message saying what happened. Where the call is not permitted
+    (no root / CAP_SYS_NICE, or an RT budget of 0 in a container) the process keeps its
+    normal scheduler and the message says so.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "SCHED_FIFO unavailable on this platform; running with the default scheduler"
+    try:
+        lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+        if not lo <= priority <= hi:
+            return (
+                f"SCHED_FIFO priority {priority} outside [{lo}, {hi}]; "
+                "running with the default scheduler"
+            )
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as e:
+        return f"SCHED_FIFO not permitted ({e.strerror}); running with the default scheduler"
+    return f"SCHED_FIFO priority {priority} enabled"
+
+
+def reset_scheduler() -> None:
+    """Return this process to SCHED_OTHER (undo :func:`try_realtime`)."""
+    if hasattr(os, "sched_setscheduler"):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def freeze_gc(disable: bool = False) -> None:
+    """Collect garbage and freeze the surviving objects out of future collections.
+
+    Call once long-lived state (models, buffers, sessions) is built, just before the loop.
+    ``disable=True`` also turns automatic collection off for the loop's lifetime.
+    """
+    gc.collect()
+    gc.freeze()
+    if disable:
+        gc.disable()
+
+
+def cpu_times(path: str = "/proc/stat") -> tuple[int, ...] | None:
+    """The aggregate ``cpu`` line of ``/proc/stat`` as integers (jiffies), or None."""
+    try:
+        with open(path) as f:
+            line = f.readline()
+    except OSError:
+        return None
+    parts = line.split()
+    if not parts or parts[0] != "cpu":
+        return None
+    return tuple(int(x) for x in parts[1:])
+
+
+def steal_time_fraction(
+    before: tuple[int, ...] | None, after: tuple[int, ...] | None = None
+) -> float | None:
+    """Fraction of all CPU time stolen by the hypervisor between two :func:`cpu_times`.
+
+    ``after`` defaults to now. Returns None where ``/proc/stat`` is unavailable or no
+    time elapsed. Guest time (fields 9, 10) is already inside user/nice and is excluded.
+    """
+    if after is None:
+        after = cpu_times()
+    if before is None or after is None or len(before) < 8 or len(after) < 8:
+        return None
+    d = [a - b for a, b in zip(after[:8], before[:8], strict=True)]
+    total = sum(d)
+    return d[7] / total if total > 0 else None

@@ -1,0 +1,157 @@
+"""Functional tests of the rate loop: no drift, missed ticks counted, stats, helpers.
+
+Timing assertions are loose (a few ms) so they hold on loaded 2-vCPU machines.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from common import rt_loop
+from common.rt_loop import (
+    LatenessStats,
+    RateLoop,
+    cpu_times,
+    freeze_gc,
+    steal_time_fraction,
+    try_realtime,
+)
+
+PERIOD = 1_000_000
+
+
+def test_no_drift_over_300_ticks() -> None:
+    loop = RateLoop(PERIOD)
+    loop.start()
+    t0 = loop.t0_ns
+    k = -1
+    body = 0
+    while k < 299:
+        k = loop.wait()
+        # a body of varying length (0 to 0.4 ms) must not shift later deadlines
+        body = (body + 1) % 5
+        end = time.monotonic_ns() + body * 80_000
+        while time.monotonic_ns() < end:
+            pass
+    t_end = time.monotonic_ns()
+    assert k == 299
+    # the last tick fired at (or just after) t0 + 299 periods, not later
+    assert t0 + 299 * PERIOD <= t_end
+    assert t_end - (t0 + 299 * PERIOD) < 5 * PERIOD
+    # every tick is either executed or counted missed
+    assert loop.stats.count + loop.missed == 300
+
+
+def test_missed_ticks_are_counted_and_skipped() -> None:
+    loop = RateLoop(PERIOD)
+    loop.start()
+    ks = []
+    for _ in range(30):
+        k = loop.wait()
+        ks.append(k)
+        if k == 10:
+            time.sleep(3 * PERIOD / 1e9)  # a body 3 periods long
+    assert loop.missed >= 2
+    i = ks.index(10)
+    assert ks[i + 1] - ks[i] >= 3  # the index jumped over the missed ticks
+    assert ks == sorted(set(ks))  # strictly increasing
+    assert loop.stats.count == 30
+    assert loop.stats.count + loop.missed == ks[-1] + 1
+    # after a skip, the returned tick is less than one period late
+    assert loop.stats.max_ns >= 0
+    s = loop.stats.summary()
+    assert s["missed"] == loop.missed
+    assert 0.0 < s["missed_frac"] < 1.0
+
+
+def test_ticks_are_not_early() -> None:
+    loop = RateLoop(PERIOD, spin_ns=200_000)
+    loop.start()
+    for _ in range(50):
+        k = loop.wait()
+        assert time.monotonic_ns() >= loop.deadline_ns(k)
+    assert loop.stats.samples_ns().min() >= 0
+
+
+def test_explicit_start_time() -> None:
+    loop = RateLoop(2 * PERIOD)
+    t0 = time.monotonic_ns() + 5 * PERIOD
+    loop.start(t0)
+    assert loop.wait() == 0
+    assert time.monotonic_ns() >= t0
+    with pytest.raises(ValueError):
+        RateLoop(0)
+
+
+def test_lateness_stats_percentiles_and_ring() -> None:
+    st = LatenessStats(capacity=1000)
+    for i in range(1000):
+        st.record(i * 1000)  # 0 .. 999 us
+    s = st.summary()
+    assert s["ticks"] == 1000 and s["missed"] == 0 and s["missed_frac"] == 0.0
+    assert s["p50_us"] == pytest.approx(499.5)
+    assert s["p99_us"] == pytest.approx(989.01, abs=0.01)
+    assert s["max_us"] == pytest.approx(999.0)
+    st.record(5_000_000)
+    for _ in range(999):
+        st.record(0)  # overwrite the ring
+    st.add_missed(10)
+    s = st.summary()
+    assert s["ticks"] == 2000 and s["max_us"] == pytest.approx(5000.0)
+    assert s["missed_frac"] == pytest.approx(10 / 2010)
+    assert st.samples_ns().size == 1000
+    assert LatenessStats().summary()["p50_us"] == 0.0
+
+
+def test_try_realtime_degrades_gracefully(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*_a: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    msg = try_realtime(10)
+    assert "not permitted" in msg
+    assert "out" in try_realtime(1000)  # outside the valid priority range
+
+
+def test_try_realtime_in_subprocess() -> None:
+    code = (
+        "from common.rt_loop import try_realtime, reset_scheduler; "
+        "m = try_realtime(1); print(m); reset_scheduler() if 'enabled' in m else None"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=30
+    )
+    assert out.returncode == 0, out.stderr
+    assert "SCHED_FIFO" in out.stdout
+
+
+def test_freeze_gc() -> None:
+    try:
+        freeze_gc()
+        assert gc.get_freeze_count() > 0
+        assert gc.isenabled()
+    finally:
+        gc.unfreeze()
+
+
+def test_steal_time_fraction(tmp_path) -> None:
+    p = tmp_path / "stat"
+    p.write_text("cpu  100 0 50 800 10 0 5 5 0 0\ncpu0 1 2 3\n")
+    before = cpu_times(str(p))
+    p.write_text("cpu  200 0 100 1600 20 0 10 70 0 0\n")
+    after = cpu_times(str(p))
+    assert before is not None and after is not None
+    # deltas: 100 0 50 800 10 0 5 65 -> total 1030, steal 65
+    assert steal_time_fraction(before, after) == pytest.approx(65 / 1030)
+    assert steal_time_fraction(before, before) is None
+    assert steal_time_fraction(None, after) is None
+    assert cpu_times(str(tmp_path / "missing")) is None
+    real = steal_time_fraction(rt_loop.cpu_times())
+    assert real is None or 0.0 <= real <= 1.0

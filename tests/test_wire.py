@@ -1,0 +1,227 @@
+"""Wire format round trip, every reject reason, and newest-by-send-time selection."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+
+from common.wire import (
+    ALL_REASONS,
+    VERSION,
+    WIRE_REASONS,
+    RxFilter,
+    StateMsg,
+    WireError,
+    decode,
+    encode,
+)
+
+T0 = 1_700_000_000_000_000_000  # a CLOCK_REALTIME-like ns value
+MS = 1_000_000
+
+
+def make(seq: int = 0, t_ns: int = T0, kind: str = "m2s", **kw) -> StateMsg:
+    base = dict(
+        r=[0.1, -0.2],
+        q_d=[1.0, 2.0],
+        qd_d=[-3.5, 4.25],
+        tau=[0.5, 0.0],
+        q=[1e-9, -1e9],
+        qd=[7.0, 8.0],
+        peer_delay_steps=500,
+        peer_seq=41,
+    )
+    base.update(kw)
+    return StateMsg(kind=kind, seq=seq, k=seq + 10, t_ns=t_ns, **base)
+
+
+def raw(**changes) -> bytes:
+    """A valid encoded message as a dict, with fields changed or removed (None)."""
+    m = msgpack.unpackb(encode(make()))
+    for key, value in changes.items():
+        if value is None:
+            m.pop(key)
+        else:
+            m[key] = value
+    return msgpack.packb(m)
+
+
+def reason(data: bytes, expected: str | None = "m2s") -> str:
+    with pytest.raises(WireError) as ei:
+        decode(data, expected)
+    assert ei.value.reason in WIRE_REASONS
+    return ei.value.reason
+
+
+def test_round_trip_is_exact() -> None:
+    msg = make(seq=7)
+    data = encode(msg)
+    assert isinstance(data, bytes) and len(data) < 256
+    out = decode(data, "m2s")
+    assert out == msg
+    assert out.v == VERSION
+    assert all(isinstance(x, float) for x in out.q)
+
+
+def test_round_trip_s2m_and_defaults() -> None:
+    msg = StateMsg(kind="s2m", seq=0, k=0, t_ns=T0)
+    out = decode(encode(msg), "s2m")
+    assert out == msg
+    assert out.peer_delay_steps == -1 and out.peer_seq == -1
+    assert decode(encode(msg)) == msg  # expected_kind None accepts either
+
+
+def test_ints_in_vectors_become_floats() -> None:
+    out = decode(raw(r=[1, 2]), "m2s")
+    assert out.r == [1.0, 2.0] and all(type(x) is float for x in out.r)
+
+
+@pytest.mark.parametrize(
+    "data",
+    [b"", b"\xc1", b"\x81", b"\xff\xff\xff", encode(make()) + b"\x00", b"\x00" * 10_000],
+)
+def test_undecodable(data: bytes) -> None:
+    assert reason(data) == "undecodable"
+
+
+@pytest.mark.parametrize("v", [0, 2, "1", 1.0, None, True])
+def test_version(v: object) -> None:
+    assert reason(raw(v=v) if v is not None else raw(v=None)) == "version"
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        msgpack.packb([1, 2, 3]),
+        msgpack.packb(1),
+        raw(kd=3),
+        raw(sq=1.5),
+        raw(sq=-1),
+        raw(sq=True),
+        raw(k=None),
+        raw(t="now"),
+        raw(t=None),
+        raw(pd=-2),
+        raw(ps="x"),
+        raw(r="ab"),
+        raw(q={"a": 1}),
+        raw(qd=[1.0, "x"]),
+        raw(tau=[1.0, None]),
+        raw(q=None),
+    ],
+)
+def test_type(data: bytes) -> None:
+    assert reason(data) == "type"
+
+
+@pytest.mark.parametrize("key", ["r", "q_d", "qd_d", "tau", "q", "qd"])
+@pytest.mark.parametrize("vec", [[], [1.0], [1.0, 2.0, 3.0]])
+def test_length(key: str, vec: list[float]) -> None:
+    assert reason(raw(**{key: vec})) == "length"
+
+
+@pytest.mark.parametrize("key", ["r", "q_d", "qd_d", "tau", "q", "qd"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_nonfinite(key: str, bad: float) -> None:
+    assert reason(raw(**{key: [0.0, bad]})) == "nonfinite"
+
+
+def test_nan_via_encode() -> None:
+    assert reason(encode(make(tau=[math.nan, 0.0]))) == "nonfinite"
+
+
+def test_kind() -> None:
+    assert reason(encode(make(kind="s2m")), "m2s") == "kind"
+    assert reason(raw(kd="x2y"), None) == "kind"
+
+
+def test_extra_keys_ignored() -> None:
+    assert decode(raw(zz=[1, 2, 3]), "m2s") == make()
+
+
+# --- RxFilter -----------------------------------------------------------------------
+
+
+def test_filter_counts_every_wire_reason() -> None:
+    f = RxFilter("m2s")
+    bad = {
+        "undecodable": b"\xc1",
+        "version": raw(v=2),
+        "type": raw(sq="1"),
+        "length": raw(q=[1.0]),
+        "nonfinite": raw(qd=[math.nan, 1.0]),
+        "kind": encode(make(kind="s2m")),
+    }
+    for data in bad.values():
+        assert f.offer_bytes(data, T0 + MS) is None
+    assert {r: f.counts[r] for r in bad} == dict.fromkeys(bad, 1)
+    assert set(f.counts) == set(ALL_REASONS)
+    assert f.received == len(bad) and f.accepted == 0 and f.rejected == len(bad)
+    assert f.newest is None
+
+
+def test_filter_stale_and_duplicate() -> None:
+    f = RxFilter("m2s")
+    assert f.offer_bytes(encode(make(0, T0)), T0 + MS) is not None
+    assert f.offer_bytes(encode(make(2, T0 + 2 * MS)), T0 + 3 * MS) is not None
+    assert f.offer_bytes(encode(make(2, T0 + 2 * MS)), T0 + 4 * MS) is None  # duplicate
+    assert f.offer_bytes(encode(make(0, T0)), T0 + 4 * MS) is None  # duplicate of older
+    assert f.offer_bytes(encode(make(1, T0 + MS)), T0 + 4 * MS) is None  # reordered
+    assert f.counts["duplicate"] == 2
+    assert f.counts["stale"] == 1
+    assert f.newest is not None and f.newest.seq == 2
+    assert f.accepted == 2 and f.received == 5 and f.gaps == 1
+
+
+def test_filter_seq_up_but_send_time_not_later_is_stale() -> None:
+    f = RxFilter("m2s")
+    assert f.offer(make(0, T0 + 5 * MS), T0 + 6 * MS)
+    assert not f.offer(make(1, T0 + 5 * MS), T0 + 6 * MS)
+    assert f.counts["stale"] == 1
+
+
+def test_filter_negative_and_absurd_delay() -> None:
+    f = RxFilter("m2s", max_delay_s=10.0)
+    assert not f.offer(make(0, T0), T0 - 1)
+    assert not f.offer(make(1, T0), T0 + 10 * 10**9 + 1)
+    assert f.offer(make(2, T0), T0 + 10 * 10**9)  # exactly the max is accepted
+    assert f.counts["negative_delay"] == 1 and f.counts["absurd_delay"] == 1
+    assert f.newest_delay_ns == 10 * 10**9
+
+
+def test_filter_negative_tolerance_and_offset() -> None:
+    f = RxFilter("m2s", negative_tolerance_ns=50_000)
+    assert f.offer(make(0, T0), T0 - 40_000)
+    assert not f.offer(make(1, T0 + MS), T0 + MS - 60_000)
+    # sender clock 2 ms ahead of the receiver: offset = sender - receiver = +2 ms
+    g = RxFilter("m2s", offset_ns=2 * MS)
+    assert g.offer(make(0, T0 + 2 * MS), T0 + MS // 2)
+    assert g.newest_delay_ns == MS // 2
+    assert RxFilter.delay_s(make(0, T0 + 2 * MS), T0 + MS // 2, 2 * MS) == pytest.approx(5e-4)
+
+
+def test_filter_keeps_newest_by_send_time_under_reordering() -> None:
+    f = RxFilter("m2s")
+    # sent every ms; arrive in the order 0, 3, 1, 2, 5, 4 with varying delay
+    arrivals = [(0, 100), (3, 2), (1, 20), (2, 30), (5, 7), (4, 40)]
+    newest = []
+    for seq, extra_ms in arrivals:
+        t_send = T0 + seq * MS
+        f.offer_bytes(encode(make(seq, t_send)), t_send + extra_ms * MS)
+        assert f.newest is not None
+        newest.append(f.newest.seq)
+    assert newest == [0, 3, 3, 3, 5, 5]
+    assert f.counts["stale"] == 3
+    assert f.newest_recv_ns == T0 + 5 * MS + 7 * MS
+    assert f.delay_s(f.newest, f.newest_recv_ns) == pytest.approx(7e-3)
+
+
+def test_filter_reset() -> None:
+    f = RxFilter("m2s")
+    f.offer(make(5, T0), T0 + 1)
+    f.offer(make(5, T0), T0 + 1)
+    f.reset()
+    assert f.newest is None and f.rejected == 0 and f.received == 0
+    assert f.offer(make(0, T0), T0 + 1)  # a restarted sender is accepted after reset
