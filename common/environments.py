@@ -22,7 +22,8 @@ class Environment(ABC):
         self.cfg = config
 
     def attach(self, arm: Any) -> None:
-        """Add bodies to the slave arm's world (called once)."""
+        """Add bodies to the slave arm's world (called once; free space adds none)."""
+        return None
 
     @abstractmethod
     def measure(self, q: list[float], qd: list[float]) -> list[float]:

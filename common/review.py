@@ -16,12 +16,23 @@ Key names are a public interface (scripts and later tools read them):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from common.run_data import RunData, RunError, load_run
+from common.errors import RunError
+from common.run_data import RunData, load_run
+
+MetricFn = Callable[[RunData, tuple[float, float]], dict[str, Any]]
+METRIC_EXTENSIONS: list[MetricFn] = []
+
+
+def register_metrics(fn: MetricFn) -> MetricFn:
+    """Add a metric group (network, contact, ...) computed by every review."""
+    METRIC_EXTENSIONS.append(fn)
+    return fn
 
 
 def parse_window(text: str | None) -> tuple[float, float] | None:
@@ -92,6 +103,8 @@ def compute_metrics(run: RunData, window: tuple[float, float] | None = None) -> 
     out["tracking_err_final"] = {r: _max(sig[f"tracking_err_{r}"][last])
                                  for r in ("master", "slave")}
     out["replica_err_max"] = {r: _max(sig[f"replica_err_{r}"]) for r in ("master", "slave")}
+    for extension in METRIC_EXTENSIONS:
+        out.update(extension(run, (start, end)))
     meta = run.master.metadata
     out["run"] = {k: meta[k] for k in ("scenario", "predictor", "mode") if k in meta}
     if run.notes:

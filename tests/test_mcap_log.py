@@ -1,0 +1,310 @@
+"""MCAP logging layer: round trip, crash tolerance, reader errors, Foxglove schemas."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.writer import Writer
+
+from common import foxglove_schemas as fx
+from common.mcap_log import McapLog, bench_logging
+from common.mcap_read import McapReadError, read_mcap
+
+ROOT = Path(__file__).resolve().parents[1]
+
+STATE_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "seq": {"type": "integer"},
+        "q": {"type": "array", "items": {"type": "number"}},
+        "x": {"type": ["number", "null"]},
+    },
+}
+
+
+def _write_sample(path: Path, backend: str, n: int = 3000, **kw: object) -> list[dict]:
+    msgs = [{"seq": i, "q": [i * 0.001, -i * 0.002], "x": i / 7} for i in range(n)]
+    with McapLog(path, {"program": "master", "seed": 7}, backend=backend, **kw) as log:
+        a = log.channel("/master/state", "teleop.State", STATE_SCHEMA)
+        b = log.channel("/loop/timing", "teleop.Timing", {"type": "object"})
+        assert log.channel("/master/state", "teleop.State", STATE_SCHEMA) == a
+        for i, m in enumerate(msgs):
+            log.write(a, 1_000_000 * i, m)
+            if i % 10 == 0:
+                log.write_raw(b, 1_000_000 * i + 1, b'{"late_us": %d}' % i)
+        log.write(b, 0, {"late_us": float("nan")})
+    return msgs
+
+
+@pytest.mark.parametrize("backend", ["process", "thread"])
+def test_round_trip(tmp_path: Path, backend: str) -> None:
+    path = tmp_path / "run" / "master.mcap"  # parent dir is created
+    msgs = _write_sample(path, backend)
+    c = read_mcap(path)
+    assert c.complete and "complete file" in c.note
+    assert c.recovered_messages == len(msgs) + len(msgs) // 10 + 1
+    assert c.schemas["/master/state"] == ("teleop.State", STATE_SCHEMA)
+    assert c.schemas["/loop/timing"] == ("teleop.Timing", {"type": "object"})
+    assert c.metadata["run"] == {"program": "master", "seed": "7"}
+    assert [m for _, m in c.topics["/master/state"]] == msgs
+    assert [t for t, _ in c.topics["/master/state"]] == [1_000_000 * i for i in range(len(msgs))]
+    timing = c.topics["/loop/timing"]
+    assert timing[0] == (0, {"late_us": None})  # NaN -> null; sorted by log time
+    assert [t for t, _ in timing] == sorted(t for t, _ in timing)
+    assert c.library.startswith("teleop-testbed") and c.profile == ""
+
+
+def test_channel_conflict_close_idempotent_and_stats(tmp_path: Path) -> None:
+    log = McapLog(tmp_path / "x.mcap", backend="thread")
+    ch = log.channel("/a", "A", {"type": "object"})
+    with pytest.raises(ValueError, match="/a"):
+        log.channel("/a", "B", {"type": "object"})
+    for i in range(100):
+        log.write(ch, i, {"i": i})
+    assert log.stats["messages"] == 100
+    log.close()
+    log.close()
+    log.write(ch, 101, {"i": 101})  # after close: dropped, never raises
+    st = log.stats
+    assert st["messages"] == 100 and st["dropped"] == 1 and st["bytes"] > 0
+    assert read_mcap(tmp_path / "x.mcap").recovered_messages == 100
+
+
+def test_bounded_queue_drops_instead_of_blocking(tmp_path: Path) -> None:
+    log = McapLog(tmp_path / "q.mcap", backend="thread", max_queue=50)
+    ch = log.channel("/a", "A", {"type": "object"})
+    t0 = time.perf_counter()
+    for i in range(5000):
+        log.write(ch, i, {"i": i})
+    assert time.perf_counter() - t0 < 1.0
+    log.close()
+    st = log.stats
+    assert st["dropped"] > 0
+    assert read_mcap(tmp_path / "q.mcap").recovered_messages + st["dropped"] == 5000
+
+
+def test_survives_writer_process_death(tmp_path: Path) -> None:
+    log = McapLog(tmp_path / "d.mcap", backend="process", flush_interval=0.1)
+    ch = log.channel("/a", "A", {"type": "object"})
+    for i in range(100):
+        log.write(ch, i, {"i": i})
+    time.sleep(0.8)
+    assert log._proc is not None
+    log._proc.kill()
+    log._proc.wait()
+    for i in range(100, 20000):
+        log.write(ch, i, {"i": i})  # must not raise or block
+    time.sleep(0.3)
+    log.close()
+    assert log.stats["error"]
+    assert read_mcap(tmp_path / "d.mcap").recovered_messages >= 100
+
+
+def test_truncated_copies_are_recovered(tmp_path: Path) -> None:
+    path = tmp_path / "full.mcap"
+    # small chunks so that cut points fall between and inside several chunks
+    msgs = _write_sample(path, "thread", n=6000, chunk_size=32 * 1024)
+    full = read_mcap(path)
+    data = path.read_bytes()
+    by_seq = {m["seq"]: m for m in msgs}
+    last = -1
+    for frac in (0.02, 0.15, 0.4, 0.63, 0.9, 0.995):
+        cut = tmp_path / f"cut_{frac}.mcap"
+        cut.write_bytes(data[: int(len(data) * frac)])
+        c = read_mcap(cut)
+        assert not c.complete
+        assert c.note.startswith("truncated file: recovered") and "complete chunks" in c.note
+        got = c.topics.get("/master/state", [])
+        assert all(by_seq[m["seq"]] == m for _, m in got)
+        seqs = [m["seq"] for _, m in got]
+        assert seqs == list(range(len(seqs)))  # a prefix: every complete chunk kept
+        assert c.recovered_messages >= last
+        last = c.recovered_messages
+        if frac >= 0.4:
+            assert c.recovered_messages > 0
+            assert c.schemas["/master/state"] == ("teleop.State", STATE_SCHEMA)
+            assert c.metadata["run"]["program"] == "master"
+    # cutting only the summary loses no messages
+    assert last == full.recovered_messages
+
+
+_KILL_WRITER = textwrap.dedent(
+    """
+    import os, sys, time
+    sys.path.insert(0, sys.argv[2])
+    from common.mcap_log import McapLog
+    log = McapLog(sys.argv[1], {"program": "killme"})
+    ch = log.channel("/tick", "Tick", {"type": "object"})
+    period = 1_000_000
+    t_next = time.monotonic_ns()
+    i = 0
+    while True:
+        log.write(ch, time.time_ns(), {"seq": i})
+        if i == 0:
+            print(log._proc.pid if log._proc else 0, flush=True)
+        i += 1
+        t_next += period
+        d = t_next - time.monotonic_ns()
+        if d > 0:
+            time.sleep(d / 1e9)
+    """
+)
+
+
+def _proc_gone(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
+def test_sigkill_loses_at_most_about_one_second(tmp_path: Path) -> None:
+    script = tmp_path / "writer.py"
+    script.write_text(_KILL_WRITER)
+    # "group": the program and its writer process die together (worst case);
+    # "parent": only the program dies, its writer sees EOF and finishes the file.
+    procs = {}
+    for kind in ("group", "parent"):
+        procs[kind] = subprocess.Popen(
+            [sys.executable, str(script), str(tmp_path / f"{kind}.mcap"), str(ROOT)],
+            stdout=subprocess.PIPE, text=True, start_new_session=True,
+        )
+    child_pid = {k: int(p.stdout.readline()) for k, p in procs.items()}  # type: ignore[union-attr]
+    time.sleep(2.5)
+    kill_ns = time.time_ns()
+    os.killpg(procs["group"].pid, signal.SIGKILL)
+    procs["parent"].send_signal(signal.SIGKILL)
+    for p in procs.values():
+        p.wait(5)
+    deadline = time.monotonic() + 10
+    while not _proc_gone(child_pid["parent"]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _proc_gone(child_pid["parent"]), "writer process outlived its program"
+
+    for kind in ("group", "parent"):
+        c = read_mcap(tmp_path / f"{kind}.mcap")
+        ticks = c.topics["/tick"]
+        seqs = [m["seq"] for _, m in ticks]
+        assert seqs == list(range(len(seqs))), kind
+        assert len(seqs) > 1000, (kind, c.note)
+        lost_s = (kill_ns - ticks[-1][0]) / 1e9
+        print(f"{kind}: {c.note}; newest message {lost_s:.3f} s before the kill")
+        assert lost_s < 1.2, (kind, c.note)
+        assert c.metadata["run"]["program"] == "killme"
+        if kind == "parent":
+            assert c.complete, c.note
+
+
+def test_reader_errors(tmp_path: Path) -> None:
+    missing = tmp_path / "nope" / "missing.mcap"
+    with pytest.raises(McapReadError, match="not found") as e:
+        read_mcap(missing)
+    assert str(missing) in str(e.value)
+
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"PK\x03\x04 this is a zip file, not mcap" * 10)
+    with pytest.raises(McapReadError, match="not an MCAP file") as e:
+        read_mcap(bad)
+    assert str(bad) in str(e.value)
+
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(McapReadError, match="empty") as e:
+        read_mcap(empty)
+    assert str(empty) in str(e.value)
+
+    cdr = tmp_path / "cdr.mcap"
+    with open(cdr, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("pkg/Msg", "ros2msg", b"int32 a")
+        cid = w.register_channel("/ros", "cdr", sid)
+        w.add_message(cid, 1, b"\x00\x01\x00\x00\x05\x00\x00\x00", 1)
+        w.finish()
+    with pytest.raises(McapReadError, match="'cdr'") as e:
+        read_mcap(cdr)
+    assert str(cdr) in str(e.value) and "/ros" in str(e.value)
+
+
+def _compose(transforms: list[dict], frame: str) -> tuple[float, float, float]:
+    """World (x, y, yaw) of ``frame`` by chaining planar transforms."""
+    by_child = {t["child_frame_id"]: t for t in transforms}
+    chain = []
+    while frame in by_child:
+        chain.append(by_child[frame])
+        frame = by_child[frame]["parent_frame_id"]
+    x = y = yaw = 0.0
+    for t in reversed(chain):
+        tx, ty = t["translation"]["x"], t["translation"]["y"]
+        c, s = math.cos(yaw), math.sin(yaw)
+        x, y = x + c * tx - s * ty, y + s * tx + c * ty
+        r = t["rotation"]
+        yaw += 2 * math.atan2(r["z"], r["w"])
+    return x, y, yaw
+
+
+def test_frame_transforms_helper_matches_foxglove_schema() -> None:
+    jsonschema.Draft7Validator.check_schema(fx.FRAME_TRANSFORMS_SCHEMA)
+    jsonschema.Draft7Validator.check_schema(fx.SCENE_UPDATE_SCHEMA)
+    t_ns = 12_345_678_901
+    q, lengths = (0.3, -0.7), (0.5, 0.4)
+    msg = fx.planar_arm_transforms(
+        t_ns, q, lengths, parent_frame="world", base_offset=(1.0, 0.5, 0.0), prefix="slave"
+    )
+    jsonschema.validate(msg, fx.FRAME_TRANSFORMS_SCHEMA)
+    assert fx.FRAME_TRANSFORMS == "foxglove.FrameTransforms"
+    assert fx.FRAME_TRANSFORMS_SCHEMA["properties"]["transforms"]["items"]["title"] == (
+        "foxglove.FrameTransform"
+    )
+    for tf in msg["transforms"]:
+        assert set(tf) == {"timestamp", "parent_frame_id", "child_frame_id", "translation",
+                           "rotation"}
+        assert tf["timestamp"] == {"sec": 12, "nsec": 345_678_901}
+        assert set(tf["translation"]) == {"x", "y", "z"}
+        assert set(tf["rotation"]) == {"x", "y", "z", "w"}
+        assert math.isclose(sum(v * v for v in tf["rotation"].values()), 1.0)
+    assert msg["transforms"][0]["parent_frame_id"] == "world"
+    assert msg["transforms"][-1]["child_frame_id"] == "slave/ee"
+    # end effector matches the planar forward kinematics
+    x, y, yaw = _compose(msg["transforms"], "slave/ee")
+    fk_x = 1.0 + lengths[0] * math.cos(q[0]) + lengths[1] * math.cos(q[0] + q[1])
+    fk_y = 0.5 + lengths[0] * math.sin(q[0]) + lengths[1] * math.sin(q[0] + q[1])
+    assert math.isclose(x, fk_x, abs_tol=1e-12) and math.isclose(y, fk_y, abs_tol=1e-12)
+    assert math.isclose(yaw, q[0] + q[1], abs_tol=1e-12)
+    # with a wrong field type the schema rejects it
+    bad = fx.planar_arm_transforms(t_ns, q, lengths)
+    bad["transforms"][0]["translation"]["x"] = "1.0"
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, fx.FRAME_TRANSFORMS_SCHEMA)
+
+    scene = fx.planar_arm_scene_update(t_ns, lengths, prefix="slave")
+    jsonschema.validate(scene, fx.SCENE_UPDATE_SCHEMA)
+    assert {e["frame_id"] for e in scene["entities"]} == {"slave/link1", "slave/link2"}
+
+
+def test_foxglove_messages_round_trip_through_log(tmp_path: Path) -> None:
+    path = tmp_path / "tf.mcap"
+    with McapLog(path, backend="thread") as log:
+        ch = log.channel("/tf", fx.FRAME_TRANSFORMS, fx.FRAME_TRANSFORMS_SCHEMA)
+        log.write(ch, 1000, fx.planar_arm_transforms(1000, (0.1, 0.2), (0.5, 0.5)))
+    c = read_mcap(path)
+    assert c.schemas["/tf"] == (fx.FRAME_TRANSFORMS, fx.FRAME_TRANSFORMS_SCHEMA)
+    jsonschema.validate(c.topics["/tf"][0][1], c.schemas["/tf"][1])
+
+
+def test_bench_logging_reports_numbers() -> None:
+    r = bench_logging(3000, repeats=1, work_iters=20)
+    print({k: v for k, v in r.items()})
+    for backend in ("process", "thread"):
+        assert r[backend]["loaded_us_per_msg"] == r[backend]["loaded_us_per_msg"]  # not NaN
+        assert r[backend]["dropped"] == 0
