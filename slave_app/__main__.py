@@ -1,0 +1,8 @@
+"""``python -m slave_app``: the slave program (see :mod:`common.rt_node`)."""
+
+import sys
+
+from common.rt_node import main
+
+if __name__ == "__main__":
+    sys.exit(main("slave"))
