@@ -53,7 +53,8 @@ class TrajectoryGenerator:
     """Generator (10) with law (11)/(12); state (q_d, r) per joint, exact ZOH step.
 
     ``output(u, f)`` returns q_d(k), qd_d(k) and qdd_d(k) for the inputs held over
-    [k, k+1); ``advance()`` then moves the state to k+1. Pure: no clock, no I/O.
+    [k, k+1); ``advance()`` then moves the state to k+1. The state lists are replaced,
+    never mutated, so callers may keep references to past values. Pure: no clock, no I/O.
     """
 
     def __init__(self, params: ControlParams, q0: list[float], qd0: list[float]) -> None:
@@ -67,26 +68,30 @@ class TrajectoryGenerator:
         self.q_d = [float(v) for v in q0]  # q_d(0) = q(0)  (10)
         self.r = [float(qd0[j]) + self.lam[j] * self.q_d[j] for j in range(self.n)]
         self._w = [0.0] * self.n
-
-    @property
-    def qd_d(self) -> list[float]:
-        return [self.r[j] - self.lam[j] * self.q_d[j] for j in range(self.n)]
+        self.qd_d = [float(v) for v in qd0]
 
     def output(self, u: list[float], f: list[float]) -> GeneratorOutput:
         """Reference at tick k for prediction ``u`` and force term ``f`` (see module doc)."""
-        qd_d = self.qd_d
+        qd_d, r, k, mbar, lam = self.qd_d, self.r, self.k, self.mbar, self.lam
         qdd_d = []
+        w = []
         for j in range(self.n):
-            rdot = (self.k[j] * (u[j] - self.r[j]) + f[j]) / self.mbar[j]  # (13)/(14)
-            qdd_d.append(rdot - self.lam[j] * qd_d[j])
-            self._w[j] = u[j] + f[j] / self.k[j]
-        return GeneratorOutput(list(self.q_d), qd_d, qdd_d, list(self.r))
+            rdot = (k[j] * (u[j] - r[j]) + f[j]) / mbar[j]  # (13)/(14)
+            qdd_d.append(rdot - lam[j] * qd_d[j])
+            w.append(u[j] + f[j] / k[j])
+        self._w = w
+        return GeneratorOutput(self.q_d, qd_d, qdd_d, r)
 
     def advance(self) -> None:
         """Exact zero-order-hold step to k+1 with the inputs of the last ``output``."""
+        q_new, r_new, qd_new = [], [], []
         for j in range(self.n):
             e_l, phi, b_w, b_r = self.coef[j]
             w = self._w[j]
             r = self.r[j]
-            self.q_d[j] = e_l * self.q_d[j] + b_w * w + b_r * (r - w)
-            self.r[j] = phi * r + (1.0 - phi) * w
+            qj = e_l * self.q_d[j] + b_w * w + b_r * (r - w)
+            rj = phi * r + (1.0 - phi) * w
+            q_new.append(qj)
+            r_new.append(rj)
+            qd_new.append(rj - self.lam[j] * qj)
+        self.q_d, self.r, self.qd_d = q_new, r_new, qd_new

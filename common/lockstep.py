@@ -16,12 +16,11 @@ from pathlib import Path
 
 from common.channel import LockstepChannel
 from common.environments import make_environment
-from common.mcap_log import McapLog
+from common.lockstep_log import LockstepLogSink
 from common.node import Outgoing, PeerSample, TeleopNode
 from common.operators import make_operator
 from common.scenario import Scenario
 from common.sim_arm import PyBulletArm
-from common.topics import NodeLogger
 from netem import LinkConfig, build_link
 
 
@@ -74,20 +73,16 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
     links = {d: LockstepChannel(build_link(LinkConfig.from_dict(scenario.link.get(d, {})),
                                            seed=scenario.seed * 2 + i), dt)
              for i, d in enumerate(("m2s", "s2m"))}
-    logs: dict[str, McapLog] = {}
-    loggers: dict[str, NodeLogger] = {}
+    sink: LockstepLogSink | None = None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        for role in ("master", "slave"):
-            logs[role] = McapLog(out_dir / f"{role}.mcap", metadata={
-                "program": role, "mode": "lockstep", "scenario": scenario.name,
-                "predictor": predictor, "dt": repr(dt), "seed": str(scenario.seed),
-                "duration_s": repr(scenario.duration_s)})
-            loggers[role] = NodeLogger(logs[role], role)
+        sink = LockstepLogSink(out_dir, {role: {
+            "program": role, "mode": "lockstep", "scenario": scenario.name,
+            "predictor": predictor, "dt": repr(dt), "seed": str(scenario.seed),
+            "duration_s": repr(scenario.duration_s)} for role in ("master", "slave")}, dt)
     master, slave = nodes["master"], nodes["slave"]
     arm_m, arm_s = arms["master"], arms["slave"]
     m2s, s2m = links["m2s"], links["s2m"]
-    log_m, log_s = loggers.get("master"), loggers.get("slave")
     at_slave, at_master = _Receiver(), _Receiver()
     report_every = int(round(1.0 / dt))
     t0 = time.perf_counter()
@@ -107,16 +102,14 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
             # the operator's torque acts on the master arm; contact acts physically
             arm_m.step([rec_m.tau_cmd[0] + tau_op[0], rec_m.tau_cmd[1] + tau_op[1]])
             arm_s.step(rec_s.tau_cmd)
-            if log_m is not None and log_s is not None:
-                t_ns = k * 1_000_000
-                log_m.write(rec_m, t, t_ns)
-                log_s.write(rec_s, t, t_ns)
+            if sink is not None:
+                sink.add(rec_m, rec_s)
             if progress and k % report_every == 0:
                 print(f"\r  lock-step {t:6.1f} / {scenario.duration_s:.1f} s", end="",
                       file=sys.stderr, flush=True)
     finally:
-        for log in logs.values():
-            log.close()
+        if sink is not None:
+            sink.close()
         for arm in arms.values():
             arm.close()
     wall = time.perf_counter() - t0

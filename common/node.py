@@ -20,7 +20,8 @@ replicas do the same, so the pair stays consistent from the first tick.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 from common.adaptive import AdaptiveImpedanceController
 from common.arm_model import Theta
@@ -68,9 +69,11 @@ class Outgoing:
     peer_delay_steps: int
 
 
-@dataclass(slots=True)
-class TickRecord:
-    """Everything the node computed at one tick (what gets logged)."""
+class TickRecord(NamedTuple):
+    """Everything the node computed at one tick (what gets logged).
+
+    A NamedTuple: cheap to build on the 1 kHz path and to ship in batches to a writer.
+    """
 
     k: int
     q: list[float]
@@ -87,7 +90,7 @@ class TickRecord:
     n: int
     n_replica: int
     sample_k: int
-    theta_hat: list[float] = field(default_factory=list)
+    theta_hat: list[float]
 
 
 class TeleopNode:
@@ -117,13 +120,14 @@ class TeleopNode:
 
     def begin_tick(self, tau_ext: list[float]) -> Outgoing:
         """Record this tick's generator state and force; return the sample to send."""
-        f = [self.sign * t for t in tau_ext]
+        sign = self.sign
+        f = [sign * t for t in tau_ext]
         self._f_own = f
+        gen = self.gen
         slot = self.k % self._hist_size
-        self._r_hist[slot] = list(self.gen.r)
+        self._r_hist[slot] = gen.r  # the generator replaces its lists, never mutates them
         self._f_hist[slot] = f
-        return Outgoing(self.k, list(self.gen.r), list(tau_ext), list(self.gen.q_d),
-                        self.gen.qd_d, self.last_n)
+        return Outgoing(self.k, gen.r, tau_ext, gen.q_d, gen.qd_d, self.last_n)
 
     def finish_tick(self, q: list[float], qd: list[float], tau_ext: list[float],
                     peer: PeerSample | None) -> TickRecord:
