@@ -10,6 +10,7 @@ from pathlib import Path
 
 from common.errors import TeleopError
 from common.predictors import PREDICTORS
+from netem.relay_cli import add_relay_parser
 
 
 def _run_dir(out: str | None, scenario: str, predictor: str) -> Path:
@@ -134,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("scenarios", help="list the bundled scenarios")
     p.set_defaults(func=cmd_scenarios)
+    add_relay_parser(sub)
     return ap
 
 

@@ -1,0 +1,520 @@
+"""The delay relay: a Zenoh peer between master and slave that delays, drops, duplicates
+and reorders their messages as the netem link models decide.
+
+Topology and keys (``prefix`` defaults to ``teleop``)::
+
+    master --put--> {prefix}/m2s/tx --> relay --(delayed)--> {prefix}/m2s/rx --> slave
+    slave  --put--> {prefix}/s2m/tx --> relay --(delayed)--> {prefix}/s2m/rx --> master
+
+The relay is the peer that *listens* (default ``tcp/127.0.0.1:7447``); master and slave
+connect to it. Multicast scouting and gossip are off (:func:`common.zenoh_io.make_config`),
+so the two cannot find each other and bypass the relay. Payloads are republished
+unchanged, byte for byte.
+
+Timing. The subscriber callbacks only append ``(payload, t_arrival_ns)`` (CLOCK_REALTIME)
+to a queue and wake the scheduler. The scheduler (the thread calling :meth:`Relay.run`,
+normally the main thread) asks the direction's :class:`~netem.models.LinkModel`
+``decide(t_arrival_s, len(payload))`` where ``t_arrival_s`` is the arrival time since the
+relay started (so time-varying profiles and traces start with the relay), pushes one heap
+entry per copy at ``t_arrival_ns + delay`` and publishes each copy at that time: it
+sleeps until ``spin_us`` (default 200 us) before the release, then spins. The delay is
+applied from the relay's arrival time, so a receiver measures transport latency plus
+the configured delay. Loss, duplication and reordering happen exactly as the model says;
+copies due at the same instant leave in the order they were decided.
+
+Logging (``out_dir``): ``relay.mcap`` with one JSON message per packet on ``/link/m2s`` and
+``/link/s2m`` (schema :data:`PACKET_SCHEMA`; log time = first actual release, or arrival
+for a dropped packet) and a final ``/relay/stats`` message (:data:`STATS_SCHEMA`). The
+sequence number and send time are peeked from the msgpack map (keys ``sq`` and ``t``);
+packets that do not decode are counted and still relayed. :func:`relay_stats` reads
+the file back.
+"""
+
+from __future__ import annotations
+
+import array
+import contextlib
+import heapq
+import itertools
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from netem.loss import NoLossConfig, RandomLossConfig
+from netem.models import LinkConfig, LinkModel
+from netem.profiles import ConstantConfig, TraceConfig
+
+DIRECTIONS = ("m2s", "s2m")
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_PREFIX = "teleop"
+DEFAULT_SPIN_US = 200.0
+MAX_WAIT_S = 0.05  # the scheduler re-checks stop/duration at least this often
+LOG_NAME = "relay.mcap"
+
+_INT_OR_NULL: dict[str, Any] = {"type": ["integer", "null"]}
+_INT_LIST: dict[str, Any] = {"type": "array", "items": {"type": "integer"}}
+
+PACKET_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "title": "teleop.RelayPacket",
+    "description": "One packet through the delay relay (times CLOCK_REALTIME ns)",
+    "properties": {
+        "index": {"type": "integer", "description": "arrival index in this direction"},
+        "seq": {**_INT_OR_NULL, "description": "sender seq (sq), null if undecodable"},
+        "t_send_ns": {**_INT_OR_NULL, "description": "sender time stamp (t)"},
+        "t_arrival_ns": {"type": "integer", "description": "arrival at the relay"},
+        "size_bytes": {"type": "integer"},
+        "decodable": {"type": "boolean"},
+        "dropped": {"type": "boolean"},
+        "duplicated": {"type": "boolean"},
+        "copies": {"type": "integer", "description": "copies the model delivers (0-2)"},
+        "delay_ns": {**_INT_LIST, "description": "configured delay per copy"},
+        "intended_release_ns": _INT_LIST,
+        "actual_release_ns": _INT_LIST,
+        "release_error_ns": {**_INT_LIST, "description": "actual minus intended"},
+        "unreleased": {"type": "integer", "description": "copies pending at shutdown"},
+    },
+}
+
+_DIR_STATS: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        k: {"type": "number"}
+        for k in ("received", "undecodable", "dropped", "duplicated", "delivered",
+                  "unreleased", "release_err_p50_us", "release_err_p99_us",
+                  "release_err_max_us")
+    },
+}
+STATS_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "title": "teleop.RelayStats",
+    "properties": {"m2s": _DIR_STATS, "s2m": _DIR_STATS, "wall_s": {"type": "number"}},
+}
+
+
+def tx_key(prefix: str, direction: str) -> str:
+    """Key the sender publishes on (the relay subscribes): ``{prefix}/{direction}/tx``."""
+    return f"{prefix}/{direction}/tx"
+
+
+def rx_key(prefix: str, direction: str) -> str:
+    """Key the relay republishes on (the receiver subscribes): ``{prefix}/{direction}/rx``."""
+    return f"{prefix}/{direction}/rx"
+
+
+def link_seeds(seed: int) -> dict[str, int]:
+    """Per-direction model seeds, the same as the lock-step runner's (2 s, 2 s + 1)."""
+    return {d: seed * 2 + i for i, d in enumerate(DIRECTIONS)}
+
+
+def describe_link(cfg: LinkConfig) -> str:
+    """Short human-readable summary of a link config, e.g. ``100 ms + normal 5 ms``."""
+    prof = cfg.base_profile()
+    if isinstance(prof, ConstantConfig):
+        parts = [f"{prof.delay_ms:g} ms"]
+    elif isinstance(prof, TraceConfig):
+        parts = [f"trace {prof.path}{' (loop)' if prof.loop else ''}"]
+    else:
+        fields = {k: v for k, v in vars(prof).items() if not k.startswith("_")}
+        parts = [f"{prof.kind} " + ",".join(f"{k}={v}" for k, v in fields.items())]
+    j = cfg.jitter
+    if j.sigma_ms > 0:
+        parts.append(f"{j.distribution} jitter {j.sigma_ms:g} ms"
+                     + (f" rho {j.correlation:g}" if j.correlation else ""))
+    loss = cfg.loss
+    if isinstance(loss, RandomLossConfig):
+        parts.append(f"loss {loss.p:g}")
+    elif not isinstance(loss, NoLossConfig):
+        parts.append(f"loss {loss.model}")
+    if cfg.duplicate:
+        parts.append(f"dup {cfg.duplicate:g}")
+    if cfg.rate_kbps:
+        parts.append(f"rate {cfg.rate_kbps:g} kbit/s")
+    parts.append("in order" if cfg.in_order else "reordering")
+    return ", ".join(parts)
+
+
+def peek_header(payload: bytes) -> tuple[int | None, int | None]:
+    """``(seq, t_send_ns)`` from a msgpack map's ``sq`` and ``t`` keys, or ``(None, None)``
+    if the payload is not a msgpack map (missing or non-integer keys give ``None``)."""
+    try:
+        m = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception:  # noqa: BLE001 - any malformed input
+        return None, None
+    if not isinstance(m, dict):
+        return None, None
+    sq, t = m.get("sq"), m.get("t")
+    return (sq if type(sq) is int else None), (t if type(t) is int else None)
+
+
+class _Inbox:
+    """Subscriber callback: append ``(payload, t_arrival_ns)`` and wake the scheduler."""
+
+    __slots__ = ("count", "q", "wake")
+
+    def __init__(self, wake: threading.Event) -> None:
+        self.q: deque[tuple[bytes, int]] = deque()
+        self.wake = wake
+        self.count = 0
+
+    def __call__(self, sample: Any) -> None:
+        self.q.append((sample.payload.to_bytes(), time.time_ns()))
+        self.count += 1
+        self.wake.set()
+
+
+class _Packet:
+    """Bookkeeping of one received packet until all its copies are released."""
+
+    __slots__ = ("actual", "arrival_ns", "delays", "index", "intended", "pending", "seq",
+                 "size", "t_send")
+
+    def __init__(self, index: int, payload: bytes, arrival_ns: int) -> None:
+        self.index = index
+        self.arrival_ns = arrival_ns
+        self.size = len(payload)
+        self.seq, self.t_send = peek_header(payload)
+        self.delays: list[int] = []
+        self.intended: list[int] = []
+        self.actual: list[int] = []
+        self.pending = 0
+
+
+@dataclass
+class _Dir:
+    """Runtime state of one direction."""
+
+    name: str
+    model: LinkModel
+    inbox: _Inbox
+    publisher: Any = None
+    subscriber: Any = None
+    channel: int = -1
+    received: int = 0
+    undecodable: int = 0
+    dropped: int = 0
+    duplicated: int = 0
+    delivered: int = 0
+    errors_ns: array.array = field(default_factory=lambda: array.array("q"))
+    open_packets: dict[int, _Packet] = field(default_factory=dict)
+
+
+@dataclass
+class RelayOptions:
+    """Everything the relay needs; built by the CLI from a scenario plus flags."""
+
+    links: dict[str, LinkConfig]
+    seed: int = 1
+    listen: list[str] | None = field(default_factory=lambda: [DEFAULT_LISTEN])
+    prefix: str = DEFAULT_PREFIX
+    config_file: str | None = None
+    lowlatency: bool = False
+    out_dir: Path | None = None
+    duration_s: float | None = None
+    rt_priority: int = 0
+    spin_us: float = DEFAULT_SPIN_US
+    switch_interval_us: float = 100.0
+    scenario: str = ""
+
+
+def _percentiles_us(errors_ns: array.array) -> dict[str, float]:
+    if len(errors_ns) == 0:
+        return {"release_err_p50_us": float("nan"), "release_err_p99_us": float("nan"),
+                "release_err_max_us": float("nan")}
+    a = np.frombuffer(errors_ns, dtype=np.int64).astype(np.float64) / 1e3
+    p50, p99 = np.percentile(a, [50, 99])
+    return {"release_err_p50_us": float(p50), "release_err_p99_us": float(p99),
+            "release_err_max_us": float(a.max())}
+
+
+class Relay:
+    """The relay process logic: open with :meth:`open`, run with :meth:`run`, then
+    :meth:`close` (``run`` closes on return). :meth:`stop` may be called from a signal
+    handler or another thread."""
+
+    def __init__(self, opts: RelayOptions, out: Callable[[str], None] | None = None) -> None:
+        self.opts = opts
+        self._say = out or (lambda s: print(s, flush=True))
+        self._wake = threading.Event()
+        self._stop = False
+        seeds = link_seeds(opts.seed)
+        self.dirs = {d: _Dir(d, LinkModel(opts.links[d], seeds[d]), _Inbox(self._wake))
+                     for d in DIRECTIONS}
+        self.session: Any = None
+        self.log: Any = None
+        self.t0_ns = 0
+        self._heap: list[tuple[int, int, bytes, _Dir, _Packet]] = []
+        self._order = itertools.count()
+        self._closed = False
+        self.wall_s = 0.0
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Open the log and the Zenoh session, declare subscribers and publishers."""
+        from common.zenoh_io import declare_state_publisher, make_config, open_session
+
+        o = self.opts
+        if o.out_dir is not None:
+            from common.mcap_log import McapLog
+
+            meta = {"program": "relay", "scenario": o.scenario, "seed": o.seed,
+                    "seeds": link_seeds(o.seed), "listen": o.listen, "prefix": o.prefix,
+                    "lowlatency": o.lowlatency,
+                    "links": {d: o.links[d].to_dict() for d in DIRECTIONS}}
+            self.log = McapLog(Path(o.out_dir) / LOG_NAME, metadata=meta)
+            for d in self.dirs.values():
+                d.channel = self.log.channel(f"/link/{d.name}", "teleop.RelayPacket",
+                                             PACKET_SCHEMA)
+        cfg = make_config(listen=o.listen, config_file=o.config_file, lowlatency=o.lowlatency)
+        self.session = open_session(cfg)
+        for d in self.dirs.values():
+            d.publisher = declare_state_publisher(self.session, rx_key(o.prefix, d.name))
+            d.subscriber = self.session.declare_subscriber(tx_key(o.prefix, d.name), d.inbox)
+        self.t0_ns = time.time_ns()
+
+    def startup_line(self) -> str:
+        """The one-line startup message: endpoint, keys and delay models."""
+        o = self.opts
+        where = ", ".join(o.listen) if o.listen else f"the endpoints of {o.config_file}"
+        parts = [f"relay: listening on {where}"]
+        for d in DIRECTIONS:
+            parts.append(f"{tx_key(o.prefix, d)} -> {rx_key(o.prefix, d)} "
+                         f"[{describe_link(o.links[d])}]")
+        parts.append(f"seed {o.seed}")
+        if self.log is not None:
+            parts.append(f"log {self.log.path}")
+        if o.duration_s:
+            parts.append(f"for {o.duration_s:g} s")
+        return "; ".join(parts)
+
+    def stop(self, *_: object) -> None:
+        """Ask :meth:`run` to return (safe from signal handlers and other threads)."""
+        self._stop = True
+        self._wake.set()
+
+    def close(self) -> None:
+        """Undeclare, close the session, write the stats message and close the MCAP."""
+        if self._closed:
+            return
+        self._closed = True
+        from common.zenoh_io import close_session
+
+        if self.session is not None:
+            ents = [x for d in self.dirs.values() for x in (d.subscriber, d.publisher)]
+            close_session(self.session, *ents)
+        if self.log is not None:
+            now = time.time_ns()
+            for d in self.dirs.values():
+                for pkt in sorted(d.open_packets.values(), key=lambda p: p.index):
+                    self._write_packet(d, pkt, now)
+                d.open_packets.clear()
+            st = self.log.channel("/relay/stats", "teleop.RelayStats", STATS_SCHEMA)
+            self.log.write(st, now, self.stats())
+            self.log.close()
+
+    def stats(self) -> dict[str, Any]:
+        """Counters and release-error percentiles per direction."""
+        out: dict[str, Any] = {"wall_s": self.wall_s}
+        for d in self.dirs.values():
+            unreleased = sum(p.pending for p in d.open_packets.values())
+            out[d.name] = {"received": d.received, "undecodable": d.undecodable,
+                           "dropped": d.dropped, "duplicated": d.duplicated,
+                           "delivered": d.delivered, "unreleased": unreleased,
+                           **_percentiles_us(d.errors_ns), "model": d.model.stats}
+        return out
+
+    # -- scheduler ---------------------------------------------------------------------
+
+    def _ingest(self, d: _Dir, payload: bytes, arrival_ns: int) -> None:
+        d.received += 1
+        pkt = _Packet(d.received - 1, payload, arrival_ns)
+        if pkt.seq is None:
+            d.undecodable += 1
+        delays = d.model.decide((arrival_ns - self.t0_ns) * 1e-9, pkt.size)
+        if not delays:
+            d.dropped += 1
+            if self.log is not None:
+                self._write_packet(d, pkt, arrival_ns, dropped=True)
+            return
+        if len(delays) > 1:
+            d.duplicated += 1
+        heap = self._heap
+        for delay in delays:
+            dn = int(round(delay * 1e9))
+            rel = arrival_ns + dn
+            pkt.delays.append(dn)
+            pkt.intended.append(rel)
+            pkt.pending += 1
+            heapq.heappush(heap, (rel, next(self._order), payload, d, pkt))
+        if self.log is not None:
+            d.open_packets[pkt.index] = pkt
+
+    def _write_packet(self, d: _Dir, pkt: _Packet, log_ns: int, dropped: bool = False) -> None:
+        actual = pkt.actual
+        intended = pkt.intended
+        self.log.write(d.channel, actual[0] if actual else log_ns, {
+            "index": pkt.index, "seq": pkt.seq, "t_send_ns": pkt.t_send,
+            "t_arrival_ns": pkt.arrival_ns, "size_bytes": pkt.size,
+            "decodable": pkt.seq is not None, "dropped": dropped,
+            "duplicated": len(intended) > 1, "copies": len(intended),
+            "delay_ns": pkt.delays, "intended_release_ns": intended,
+            "actual_release_ns": actual,
+            "release_error_ns": [a - i for a, i in zip(actual, intended, strict=False)],
+            "unreleased": pkt.pending,
+        })
+
+    def _release_due(self) -> None:
+        """Publish every copy whose release time has come (spinning to the first)."""
+        heap = self._heap
+        rel = heap[0][0]
+        while time.time_ns() < rel:
+            pass
+        done: list[tuple[_Dir, _Packet]] = []
+        while heap and heap[0][0] <= time.time_ns():
+            rel, _, payload, d, pkt = heapq.heappop(heap)
+            t = time.time_ns()
+            d.publisher.put(payload)
+            d.delivered += 1
+            d.errors_ns.append(t - rel)
+            pkt.actual.append(t)
+            pkt.pending -= 1
+            if pkt.pending == 0:
+                done.append((d, pkt))
+        if self.log is not None:
+            for d, pkt in done:
+                del d.open_packets[pkt.index]
+                self._write_packet(d, pkt, pkt.actual[0])
+
+    def run(self) -> dict[str, Any]:
+        """Relay until :meth:`stop` or ``duration_s``; close and return :meth:`stats`."""
+        from common.rt_loop import freeze_gc, try_realtime
+
+        o = self.opts
+        if self.session is None:
+            self.open()
+        old_switch = sys.getswitchinterval()
+        if o.switch_interval_us > 0:
+            # a thread waking for a release must not wait 5 ms for the GIL
+            sys.setswitchinterval(o.switch_interval_us * 1e-6)
+        if o.rt_priority:
+            self._say("relay: " + try_realtime(o.rt_priority))
+        spin_ns = int(o.spin_us * 1e3)
+        t_end = self.t0_ns + int(o.duration_s * 1e9) if o.duration_s else None
+        heap = self._heap
+        inboxes = [(d, d.inbox.q) for d in self.dirs.values()]
+        wake = self._wake
+        freeze_gc()
+        t_start = time.monotonic()
+        try:
+            while not self._stop:
+                wake.clear()
+                for d, q in inboxes:
+                    while q:
+                        payload, t_arr = q.popleft()
+                        self._ingest(d, payload, t_arr)
+                now = time.time_ns()
+                if t_end is not None and now >= t_end:
+                    break
+                timeout = MAX_WAIT_S
+                if heap:
+                    ahead = heap[0][0] - now
+                    if ahead <= spin_ns:
+                        self._release_due()
+                        continue
+                    timeout = min(timeout, (ahead - spin_ns) * 1e-9)
+                if t_end is not None:
+                    timeout = min(timeout, max(0.0, (t_end - now) * 1e-9))
+                wake.wait(timeout)
+        finally:
+            self.wall_s = time.monotonic() - t_start
+            sys.setswitchinterval(old_switch)
+            self.close()
+        return self.stats()
+
+
+def run_relay(opts: RelayOptions, out: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Open a relay, print its startup line, relay until SIGINT/SIGTERM or the duration,
+    shut down cleanly and print a one-line summary. Returns :meth:`Relay.stats`."""
+    say = out or (lambda s: print(s, flush=True))
+    relay = Relay(opts, out=say)
+    installed: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            installed[sig] = signal.signal(sig, relay.stop)
+    try:
+        try:
+            relay.open()
+        except BaseException:
+            relay.close()
+            raise
+        say(relay.startup_line())
+        st = relay.run()
+    finally:
+        for sig, h in installed.items():
+            with contextlib.suppress(Exception):
+                signal.signal(sig, h)
+    summary = "; ".join(
+        f"{d}: {st[d]['received']} in, {st[d]['delivered']} out, {st[d]['dropped']} dropped, "
+        f"{st[d]['duplicated']} duplicated, release error p99 "
+        f"{st[d]['release_err_p99_us']:.0f} us" for d in DIRECTIONS)
+    say(f"relay: stopped after {st['wall_s']:.1f} s; {summary}")
+    return st
+
+
+# -- reading back ----------------------------------------------------------------------
+
+
+def relay_stats(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Summary of a ``relay.mcap`` (or of the run folder holding it).
+
+    Returns ``{"complete": bool, "m2s": {...}, "s2m": {...}, "final": {...} | None}``; per
+    direction: ``packets``, ``delivered`` (copies released), ``dropped``, ``duplicated``,
+    ``undecodable``, ``unreleased``, release error ``release_err_p50_us`` /
+    ``release_err_p99_us`` / ``release_err_max_us`` and the configured delay
+    ``delay_mean_ms`` / ``delay_std_ms`` over delivered copies. ``final`` is the
+    relay's own ``/relay/stats`` message (absent if the relay was killed).
+    """
+    from common.mcap_read import read_mcap
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / LOG_NAME
+    mc = read_mcap(p)
+    out: dict[str, Any] = {"complete": mc.complete}
+    for d in DIRECTIONS:
+        msgs = [m for _, m in mc.topics.get(f"/link/{d}", [])]
+        errs = np.array([e for m in msgs for e in m["release_error_ns"]], dtype=np.float64)
+        delays = np.array([x for m in msgs for x in m["delay_ns"][:len(m["actual_release_ns"])]],
+                          dtype=np.float64) / 1e6
+        res: dict[str, Any] = {
+            "packets": len(msgs),
+            "delivered": int(sum(len(m["actual_release_ns"]) for m in msgs)),
+            "dropped": int(sum(1 for m in msgs if m["dropped"])),
+            "duplicated": int(sum(1 for m in msgs if m["duplicated"])),
+            "undecodable": int(sum(1 for m in msgs if not m["decodable"])),
+            "unreleased": int(sum(m["unreleased"] for m in msgs)),
+        }
+        if errs.size:
+            p50, p99 = np.percentile(errs / 1e3, [50, 99])
+            res.update(release_err_p50_us=float(p50), release_err_p99_us=float(p99),
+                       release_err_max_us=float(errs.max() / 1e3))
+        else:
+            res.update(release_err_p50_us=float("nan"), release_err_p99_us=float("nan"),
+                       release_err_max_us=float("nan"))
+        res.update(delay_mean_ms=float(delays.mean()) if delays.size else float("nan"),
+                   delay_std_ms=float(delays.std()) if delays.size else float("nan"))
+        out[d] = res
+    final = mc.topics.get("/relay/stats", [])
+    out["final"] = final[-1][1] if final else None
+    return out
