@@ -42,12 +42,36 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def cmd_review(args: argparse.Namespace) -> int:
     from common.review import format_table, parse_window, review
 
-    metrics = review(Path(args.run), parse_window(args.window))
+    window = parse_window(args.window)
+    metrics = review(Path(args.run), window)
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:
         print(f"review of {args.run}")
         print(format_table(metrics))
+    if getattr(args, "plots", False):
+        from common.plots import plot_run
+
+        for f in plot_run(Path(args.run), window=window):
+            print(f"wrote {f}", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from common.compare import compare_runs, format_comparison, plot_comparison
+    from common.review import parse_window
+
+    window = parse_window(args.window)
+    runs, result = compare_runs([Path(r) for r in args.runs], window)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(format_comparison(result))
+    if args.out:
+        out = Path(args.out)
+        for f in plot_comparison(runs, out, window):
+            print(f"wrote {f}", file=sys.stderr if args.json else sys.stdout)
+        (out / "compare.json").write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
 
@@ -78,6 +102,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.what == "sim":
         result = bench.bench_sim(args.scenario, args.predictor, args.repeats)
+    elif args.what == "logging":
+        from common.bench_logging import bench_logging_overhead
+
+        result = bench_logging_overhead(args.scenario, args.predictor, args.repeats)
     else:  # pragma: no cover - argparse restricts choices
         raise SystemExit(f"unknown benchmark {args.what}")
     bench.write_json(result, Path(args.output) if args.output else None)
@@ -117,7 +145,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", help="run folder holding master.mcap and slave.mcap")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--window", help="START:END in seconds, e.g. 5.5:15")
+    p.add_argument("--plots", action="store_true",
+                   help="also draw the paper's figures (PNG) into the run folder")
     p.set_defaults(func=cmd_review)
+
+    p = sub.add_parser("compare", help="metrics of several runs side by side + overlays")
+    p.add_argument("runs", nargs="+", help="run folders (each with master.mcap, slave.mcap)")
+    p.add_argument("--out", help="folder for the overlay figures (PNG) and compare.json")
+    p.add_argument("--window", help="START:END in seconds, e.g. 5.5:15")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("bounds", help="Lemma 2 / Lemma 3 bounds of a scenario")
     scenario_args(p)
@@ -125,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bounds)
 
     p = sub.add_parser("bench", help="benchmarks (JSON + table)")
-    p.add_argument("what", choices=["sim"])
+    p.add_argument("what", choices=["sim", "logging"])
     p.add_argument("--scenario", default="paper-sim")
     p.add_argument("--predictor", default="proposed", choices=predictors)
     p.add_argument("--repeats", type=int, default=3)

@@ -19,6 +19,7 @@ from common.environments import make_environment
 from common.lockstep_log import LockstepLogSink
 from common.node import Outgoing, PeerSample, TeleopNode
 from common.operators import make_operator
+from common.run_scenario import SCENARIO_TOML_KEY, scenario_toml
 from common.scenario import Scenario
 from common.sim_arm import PyBulletArm
 from netem import LinkConfig, build_link
@@ -79,7 +80,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
         sink = LockstepLogSink(out_dir, {role: {
             "program": role, "mode": "lockstep", "scenario": scenario.name,
             "predictor": predictor, "dt": repr(dt), "seed": str(scenario.seed),
-            "duration_s": repr(scenario.duration_s)} for role in ("master", "slave")}, dt)
+            "duration_s": repr(scenario.duration_s),
+            SCENARIO_TOML_KEY: scenario_toml(scenario.raw)} for role in ("master", "slave")}, dt)
     master, slave = nodes["master"], nodes["slave"]
     arm_m, arm_s = arms["master"], arms["slave"]
     m2s, s2m = links["m2s"], links["s2m"]

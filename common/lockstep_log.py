@@ -47,6 +47,9 @@ def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: fl
                           backend="thread") for role in ROLES}
     loggers = {role: NodeLogger(logs[role], role) for role in ROLES}
     lm, ls = loggers["master"], loggers["slave"]
+    from common.foxglove_log import PoseLogger  # Foxglove 3D poses at 50 Hz
+
+    pm, ps = (PoseLogger(logs[role], role) for role in ROLES)
     try:
         while True:
             try:
@@ -66,6 +69,8 @@ def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: fl
                 t = k * dt
                 lm.write(rec_m, t, t_ns)
                 ls.write(rec_s, t, t_ns)
+                pm.write(t_ns, rec_m.q)
+                ps.write(t_ns, rec_s.q)
     finally:
         for log in logs.values():
             log.close()

@@ -86,6 +86,22 @@ def load_side(path: Path, role: str) -> SideData:
     return SideData(t_ref, series, meta, contents.note, contents.complete, extra)
 
 
+def _overlap(m: SideData, s: SideData, notes: list[str]) -> SideData:
+    """Cut the master's ticks to the time range both logs cover (a log was cut short)."""
+    lo, hi = max(m.t[0], s.t[0]), min(m.t[-1], s.t[-1])
+    keep = (m.t >= lo - 1e-9) & (m.t <= hi + 1e-9)
+    if not keep.any():
+        raise RunError(f"master.mcap covers {m.t[0]:.3f}..{m.t[-1]:.3f} s and slave.mcap "
+                       f"{s.t[0]:.3f}..{s.t[-1]:.3f} s: no common time range to review")
+    if keep.all():
+        return m
+    notes.append(f"reviewing {lo:.3f}..{hi:.3f} s, the time range both logs cover "
+                 f"(master.mcap {m.t[0]:.3f}..{m.t[-1]:.3f} s, slave.mcap "
+                 f"{s.t[0]:.3f}..{s.t[-1]:.3f} s)")
+    return SideData(m.t[keep], {k: v[keep] for k, v in m.series.items()}, m.metadata,
+                    m.note, m.complete, m.extra_topics)
+
+
 def load_run(path: Path) -> RunData:
     """Read ``master.mcap`` and ``slave.mcap`` of a run folder (clear errors otherwise)."""
     path = Path(path)
@@ -108,6 +124,8 @@ def load_run(path: Path) -> RunData:
         if sides[role].note:
             notes.append(f"{role}.mcap: {sides[role].note}")
     m, s = sides["master"], sides["slave"]
+    if not (m.complete and s.complete) and len(m.t) and len(s.t):
+        m = _overlap(m, s, notes)
     aligned = {}
     same = len(m.t) == len(s.t) and np.array_equal(m.t, s.t)
     for key, arr in s.series.items():
