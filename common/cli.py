@@ -100,6 +100,10 @@ def cmd_bounds(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from common import bench
 
+    if args.what == "net":
+        from common.bench_net import cmd_bench_net
+
+        return cmd_bench_net(args)
     if args.what == "sim":
         result = bench.bench_sim(args.scenario, args.predictor, args.repeats)
     elif args.what == "logging":
@@ -162,10 +166,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bounds)
 
     p = sub.add_parser("bench", help="benchmarks (JSON + table)")
-    p.add_argument("what", choices=["sim", "logging"])
+    p.add_argument("what", choices=["sim", "logging", "net"])
     p.add_argument("--scenario", default="paper-sim")
     p.add_argument("--predictor", default="proposed", choices=predictors)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--duration", type=float, help="net: seconds of real time (default 15)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--output", help="also write the JSON to this file")
     p.set_defaults(func=cmd_bench)
@@ -173,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the bundled scenarios")
     p.set_defaults(func=cmd_scenarios)
     add_relay_parser(sub)
+    from common.launcher import add_rt_parsers
+
+    add_rt_parsers(sub)  # teleop master, teleop slave, teleop up
     return ap
 
 

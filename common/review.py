@@ -140,3 +140,6 @@ def format_table(metrics: dict[str, Any]) -> str:
             rows.append((key, fmt(value)))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+from common import review_net  # noqa: E402,F401 - registers the network metrics

@@ -363,16 +363,18 @@ class RtNode:
         try:
             self._open_zenoh()
             self._clock_sync()
+            # the log's writer process starts now, not at t0
+            log = McapLog(out / f"{role}.mcap", metadata={
+                "program": role, "mode": "realtime", "scenario": sc.name,
+                "predictor": o.predictor, "dt": repr(self.dt), "seed": str(sc.seed),
+                "duration_s": repr(self.duration),
+                "nominal_rx_delay_s": repr(self.nominal_rx_delay_s)})
             q, qd = arm.state()
             t0 = self._handshake(self._initial_msg(q, qd))
             if t0 is None:
                 return 130 if self.stop.requested else 3
-            log = McapLog(out / f"{role}.mcap", metadata={
-                "program": role, "mode": "realtime", "scenario": sc.name,
-                "predictor": o.predictor, "dt": repr(self.dt), "seed": str(sc.seed),
-                "duration_s": repr(self.duration), "t0_ns": str(t0),
-                "nominal_rx_delay_s": repr(self.nominal_rx_delay_s),
-                "clock": json.dumps(self.clock), "offset_ns": str(self.offset_ns)})
+            log.add_metadata("start", {"t0_ns": str(t0), "clock": json.dumps(self.clock),
+                                       "offset_ns": str(self.offset_ns)})
             summary = self._loop(t0, arm, node, operator, env, log)
             status = 0
             log.add_metadata("rt_summary", {k: json.dumps(v) for k, v in summary.items()})
@@ -530,12 +532,16 @@ class RtNode:
 
 def main(role: str, argv: list[str] | None = None) -> int:
     """``python -m master_app`` / ``python -m slave_app`` entry point."""
-    from common.errors import TeleopError
-
     ap = argparse.ArgumentParser(prog=f"teleop {role}",
                                  description=f"the {role} program (real time over Zenoh)")
     add_arguments(ap)
-    args = ap.parse_args(argv)
+    return run_args(role, ap.parse_args(argv))
+
+
+def run_args(role: str, args: argparse.Namespace) -> int:
+    """Run the program from parsed :func:`add_arguments` options; exit status."""
+    from common.errors import TeleopError
+
     try:
         return RtNode(options_from_args(role, args)).run()
     except TeleopError as exc:
