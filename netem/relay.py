@@ -227,6 +227,20 @@ class RelayOptions:
     scenario: str = ""
 
 
+def set_timer_slack(ns: int = 1) -> bool:
+    """Set this thread's timer slack (Linux ``PR_SET_TIMERSLACK``; default 50 us) so timed
+    waits wake closer to their deadline. Returns False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
+
+
 def _percentiles_us(errors_ns: array.array) -> dict[str, float]:
     if len(errors_ns) == 0:
         return {"release_err_p50_us": float("nan"), "release_err_p99_us": float("nan"),
@@ -407,6 +421,7 @@ class Relay:
         if o.switch_interval_us > 0:
             # a thread waking for a release must not wait 5 ms for the GIL
             sys.setswitchinterval(o.switch_interval_us * 1e-6)
+        set_timer_slack(1)
         if o.rt_priority:
             self._say("relay: " + try_realtime(o.rt_priority))
         spin_ns = int(o.spin_us * 1e3)
