@@ -11,7 +11,7 @@ topics, ``/loop/timing`` (one message per tick: ``lateness_us``, ``missed``) and
   ``lateness_max_us``, ``missed_ticks`` (ticks run late to catch up) and ``missed_frac``;
 * ``messages``: per role (the receiver) ``sent`` (by that role), ``received``,
   ``rejected`` (by reason in ``rejected_by``) and ``lost`` (sequence numbers of the
-  peer's up to its newest one received that never arrived);
+  peer's up to its newest accepted one that never arrived intact);
 * ``relay``: the relay's per-direction figures (``netem.relay.relay_stats``) when the
   run folder holds ``relay.mcap``.
 
@@ -62,15 +62,18 @@ def loop_summary(timing: list[dict]) -> dict[str, float | int]:
 def rx_summary(rx: list[dict], peer_sent: int) -> dict[str, Any]:
     """Counts of one receiver's ``/<role>/rx`` messages."""
     rejected: dict[str, int] = {}
-    seqs = set()
+    seqs = set()  # seqs that arrived intact (accepted, or late/duplicate copies)
+    newest = -1
     for m in rx:
-        if m["seq"] >= 0:
-            seqs.add(m["seq"])
-        if not m["accepted"]:
+        if m["accepted"]:
+            newest = max(newest, m["seq"])
+        else:
             rejected[m["reason"]] = rejected.get(m["reason"], 0) + 1
-    newest = max(seqs) if seqs else -1
+        if m["accepted"] or m["reason"] in ("stale", "duplicate"):
+            seqs.add(m["seq"])
+    arrived = sum(1 for q in seqs if 0 <= q <= newest)
     return {"sent": peer_sent, "received": len(rx), "rejected": sum(rejected.values()),
-            "rejected_by": rejected, "lost": newest + 1 - len(seqs)}
+            "rejected_by": rejected, "lost": newest + 1 - arrived}
 
 
 def _sent(side: SideData, window: tuple[float, float]) -> int:

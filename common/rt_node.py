@@ -11,7 +11,8 @@ sides at once, here for one):
    ``t_ns`` = CLOCK_REALTIME at the sample) and publish it on ``teleop/<dir>/tx``;
 3. drain the :class:`~common.zenoh_io.SampleQueue` of ``teleop/<peer dir>/rx`` through a
    :class:`~common.wire.RxFilter` (malformed, stale, duplicate... are rejected and
-   counted, every arrival is logged on ``/<role>/rx``);
+   counted, every arrival is logged on ``/<role>/rx``); a message stamped before t0
+   cannot belong to the run and is rejected as ``stale``;
 4. ``node.finish_tick`` with the newest accepted message, its age
    ``n = round((t_tick - t_send + offset) / dt)`` in ticks;
 5. step the arm; log the tick record and ``/loop/timing``.
@@ -464,7 +465,13 @@ class RtNode:
                                               "accepted": False, "reason": e.reason})
                         continue
                     before = [counts[r] for r in RX_REASONS]
-                    ok = filt.offer(m, t_recv)
+                    if (m.t_ns - offset < t0_ns - 1_000_000  # sent before the run began
+                            and t_recv - m.t_ns + offset <= filt.max_delay_ns):
+                        filt.received += 1
+                        counts["stale"] += 1
+                        ok = False
+                    else:
+                        ok = filt.offer(m, t_recv)
                     reason = ""
                     if not ok:
                         for r, b in zip(RX_REASONS, before, strict=True):

@@ -1,0 +1,209 @@
+"""End-to-end real-time tests: real processes, real Zenoh on 127.0.0.1, the real relay.
+
+* ``teleop up`` on a shortened paper scenario (200 ms each way, operator on 1..3 s),
+  with malformed packets injected straight into the slave's receive key during the run;
+* the three-terminal start (no ``--t0-ns``: the master negotiates t0 through the relay),
+  with the master stopped by SIGTERM mid-run: clean files, the slave carries on and
+  counts the lost peer;
+* ``teleop bench net`` (short) reports the documented layout.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from common.bounds import scenario_bounds
+from common.mcap_read import read_mcap
+from common.review import review
+from common.scenario import load_scenario
+from common.wire import StateMsg, encode
+from common.zenoh_io import close_session, free_port, make_config, open_session
+
+ROOT = Path(__file__).resolve().parent.parent
+DELAY_S = 0.2
+T_END = 3.0
+SETS = [f"link.m2s.delay_ms={DELAY_S * 1e3:g}", f"link.s2m.delay_ms={DELAY_S * 1e3:g}",
+        f"operator.t_end={T_END:g}"]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"]
+                                     if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _bad_messages() -> list[bytes]:
+    """One malformed packet per rejection reason the slave can see from outside."""
+    import msgpack
+
+    now = time.time_ns()
+    good = StateMsg(kind="m2s", seq=0, k=0, t_ns=now)
+    body = msgpack.unpackb(encode(good))
+    return [
+        b"\x00\x01 not msgpack",  # undecodable
+        msgpack.packb({**body, "v": 2}),  # version
+        msgpack.packb({**body, "r": [0.0, 1.0, 2.0]}),  # length
+        encode(StateMsg(kind="m2s", seq=5, k=5, t_ns=now, r=[math.nan, 0.0])),  # nonfinite
+        encode(StateMsg(kind="s2m", seq=5, k=5, t_ns=now)),  # kind
+        encode(StateMsg(kind="m2s", seq=10**9, k=10**9, t_ns=now - 60 * 10**9)),  # absurd
+        encode(StateMsg(kind="m2s", seq=10**9, k=10**9, t_ns=now + 5 * 10**9)),  # negative
+        # stale: older than the newest real message, or sent before t0
+        encode(StateMsg(kind="m2s", seq=0, k=0, t_ns=now - 300_000_000)),
+    ]
+
+
+def _inject(endpoint: str, stop: threading.Event, sent: list[int]) -> None:
+    """Publish malformed packets on the slave's rx key, straight to the slave."""
+    session = open_session(make_config(listen=[], connect=[endpoint]))
+    pub = session.declare_publisher("teleop/m2s/rx")
+    try:
+        while not stop.is_set():
+            for data in _bad_messages():
+                pub.put(data)
+                sent[0] += 1
+            stop.wait(0.25)
+    finally:
+        close_session(session, pub)
+
+
+def test_up_paper_short_with_malformed_injection(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    slave_ep = f"tcp/127.0.0.1:{free_port()}"
+    cmd = [sys.executable, "-m", "common.cli", "up", "--duration", "7", "--out", str(out),
+           "--start-delay", "4", "--slave-listen", slave_ep, "--quiet"]
+    for kv in SETS:
+        cmd += ["--set", kv]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, cwd=tmp_path)
+    stop, sent = threading.Event(), [0]
+    time.sleep(2.0)  # the slave is listening by now
+    injector = threading.Thread(target=_inject, args=(slave_ep, stop, sent), daemon=True)
+    injector.start()
+    try:
+        output, _ = proc.communicate(timeout=90)
+    finally:
+        stop.set()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        injector.join(10)
+    assert proc.returncode == 0, output[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    sc = load_scenario("paper-sim", SETS)
+    b = scenario_bounds(sc)
+    # Lemma 2 and Lemma 3 hold over the network
+    assert m["pred_err_md_max"] <= b["pred_err_md"], m["pred_err_md_max"]
+    assert m["pos_sync_err_max"] <= b["pos_err"], m["pos_sync_err_max"]
+    # prediction error ~ 0 once the force has been constant for one delay (+ 0.5 s)
+    late = review(out, (T_END + DELAY_S + 0.5, math.inf))
+    assert late["pred_err_md_max"] < 1e-3, late["pred_err_md_max"]
+    assert late["pred_err_sd_max"] < 1e-3, late["pred_err_sd_max"]
+    # measured delay = configured + a few ms at p50; nothing lost
+    for d in ("delay_m2s", "delay_s2m"):
+        assert DELAY_S <= m[d]["p50"] < DELAY_S + 0.003, (d, m[d])
+    for role in ("master", "slave"):
+        assert m["messages"][role]["lost"] == 0, m["messages"]
+        assert m["messages"][role]["sent"] == 7000
+    assert m["messages"]["master"]["rejected"] == 0
+    # malformed packets were rejected and counted by reason; the run went on
+    rej = m["messages"]["slave"]["rejected_by"]
+    assert sent[0] > 0
+    for reason in ("undecodable", "version", "length", "nonfinite", "kind", "absurd_delay",
+                   "negative_delay", "stale"):
+        assert rej.get(reason, 0) > 0, (reason, rej)
+    assert m["loop"]["master"]["lateness_p50_us"] < 1000
+    assert set(m["relay"]) >= {"m2s", "s2m"}
+    assert m["relay"]["m2s"]["dropped"] == 0
+
+
+def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
+    """Three-terminal mode: t0 through the relay; SIGTERM leaves complete logs."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sets = [x for kv in SETS for x in ("--set", kv)]
+    env = _env()
+    relay = subprocess.Popen([sys.executable, "-m", "netem", *sets, "--listen", ep, "--out",
+                              str(tmp_path), "--duration", "40"], env=env,
+                             stdout=subprocess.PIPE, text=True)
+    procs = []
+    try:
+        assert relay.stdout is not None
+        assert relay.stdout.readline().startswith("relay: listening")
+        common = [*sets, "--connect", ep, "--out", str(tmp_path), "--quiet"]
+        slave = subprocess.Popen([sys.executable, "-m", "slave_app", *common,
+                                  "--duration", "5"], env=env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        procs.append(slave)
+        time.sleep(1.0)
+        master = subprocess.Popen([sys.executable, "-m", "master_app", *common,
+                                   "--duration", "5"], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        procs.append(master)
+        # wait for the master's log to show ticks, then stop it ~1.5 s into the run
+        deadline = time.monotonic() + 40
+        f = tmp_path / "master.mcap"
+        while time.monotonic() < deadline and not f.exists():
+            time.sleep(0.1)
+        time.sleep(3.0)  # start margin (1 s + delay) plus ~1.5 s of running
+        master.send_signal(signal.SIGTERM)
+        m_out, m_err = master.communicate(timeout=30)
+        s_out, s_err = slave.communicate(timeout=40)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+        relay.send_signal(signal.SIGINT)
+        relay.communicate(timeout=20)
+    assert master.returncode in (0, 130), m_err[-2000:]
+    assert slave.returncode == 0, s_err[-2000:]
+    assert "starting together" in m_err and "start announced" in s_err
+    summary = json.loads(next(ln for ln in s_out.splitlines()
+                              if ln.startswith("SUMMARY "))[8:])
+    assert summary["ticks"] == 5000
+    assert summary["counters"]["peer_lost_events"] == 1, s_err[-2000:]
+    assert "no message from the master" in s_err
+    mm, ss = read_mcap(tmp_path / "master.mcap"), read_mcap(tmp_path / "slave.mcap")
+    assert mm.complete and ss.complete
+    n_master = len(mm.topics["/master/state"])
+    assert 500 < n_master < 5000  # stopped mid-run
+    assert len(ss.topics["/slave/state"]) == 5000
+    # the slave's ticks line up with the master's: same t0 (t = k dt on both)
+    t0 = {int(c.metadata["start"]["t0_ns"]) for c in (mm, ss)}
+    assert len(t0) == 1
+
+
+def test_bench_net_layout(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    r = subprocess.run([sys.executable, "-m", "common.cli", "bench", "net", "--json",
+                        "--duration", "4", "--output", str(out)], env=_env(),
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(out.read_text())
+    for name in ("master", "slave", "relay"):
+        assert set(res["loop"][name]) >= {"lateness_p50_us", "lateness_p99_us",
+                                          "lateness_p999_us", "missed_frac"}
+        assert res["rss_mb"][name] > 10
+    assert set(res["transport_0ms"]) >= {"p50_us", "p99_us", "max_us"}
+    assert 0 < res["transport_0ms"]["p50_us"] < 20_000
+    assert set(res["relay_release_error"]) >= {"p50_us", "p99_us"}
+    assert "steal_frac" in res
+    assert res["messages"]["slave"]["lost"] == 0
+
+
+@pytest.mark.parametrize("data", [b"", b"\x8f", b"\x8f\xa1h\x00"])
+def test_hello_detection_never_crashes(data: bytes) -> None:
+    from common.rt_node import is_hello, parse_hello
+
+    if is_hello(data):
+        assert parse_hello(data) is None
