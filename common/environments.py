@@ -66,3 +66,7 @@ class FreeSpace(Environment):
 
     def measure(self, q: list[float], qd: list[float]) -> list[float]:
         return [0.0] * self.cfg.n_joints
+
+
+# further environment kinds register themselves on import
+import common.wall  # noqa: E402, F401  (kind "wall": the Section VII rubber-covered wall)

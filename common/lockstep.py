@@ -82,6 +82,11 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
             "predictor": predictor, "dt": repr(dt), "seed": str(scenario.seed),
             "duration_s": repr(scenario.duration_s),
             SCENARIO_TOML_KEY: scenario_toml(scenario.raw)} for role in ("master", "slave")}, dt)
+    contact_log = None  # /slave/contact, for environments that report contact
+    if out_dir is not None and env.contact_info():
+        from common.contact_log import ContactLog
+
+        contact_log = ContactLog.open(out_dir, {"program": "slave", "mode": "lockstep"})
     master, slave = nodes["master"], nodes["slave"]
     arm_m, arm_s = arms["master"], arms["slave"]
     m2s, s2m = links["m2s"], links["s2m"]
@@ -106,12 +111,16 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
             arm_s.step(rec_s.tau_cmd)
             if sink is not None:
                 sink.add(rec_m, rec_s)
+            if contact_log is not None:
+                contact_log.write(k, t, int(round(k * dt * 1e9)), env.contact_info())
             if progress and k % report_every == 0:
                 print(f"\r  lock-step {t:6.1f} / {scenario.duration_s:.1f} s", end="",
                       file=sys.stderr, flush=True)
     finally:
         if sink is not None:
             sink.close()
+        if contact_log is not None:
+            contact_log.close()
         for arm in arms.values():
             arm.close()
     wall = time.perf_counter() - t0

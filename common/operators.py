@@ -99,3 +99,7 @@ class ZeroOperator(Operator):
 
     def torque(self, t: float, q: list[float], qd: list[float]) -> list[float]:
         return [0.0] * self.cfg.n_joints
+
+
+# further operator kinds (steps, chirp, csv, hand) register themselves on import
+import common.operator_models  # noqa: E402, F401

@@ -142,4 +142,5 @@ def format_table(metrics: dict[str, Any]) -> str:
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
 
 
-from common import review_net  # noqa: E402,F401 - registers the network metrics
+# register the contact and network metric groups
+from common import review_contact, review_net  # noqa: E402,F401
