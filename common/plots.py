@@ -105,6 +105,8 @@ def extra_series(run: RunData, topic: str, field: str) -> tuple[np.ndarray, np.n
         t0_log = msgs[0][0]
         ts, vs = [], []
         for log_ns, msg in msgs:
+            if msg.get("accepted") is False:  # rejected arrivals carry no valid delay
+                continue
             v = msg.get(field)
             if isinstance(v, list):
                 v = v[0] if v else None
