@@ -309,6 +309,8 @@ class RtNode:
                 if m is None:
                     continue
                 self.counters["hello_received"] += 1
+                if role == "slave" and m["h"]:
+                    self.offset_ns = -m["h"]  # master minus slave clock (--clock-sync)
                 if not heard:
                     heard = True
                     d = (t_recv - m["t"] + self.offset_ns) / 1e9
@@ -318,7 +320,6 @@ class RtNode:
                     t0 = announced = time.time_ns() + int(margin * 1e9)
                     _say(role, f"starting together in {margin:.2f} s")
                 elif role == "slave" and t0 is None and m["t0"] > 0:
-                    self.offset_ns = -m["h"]  # master minus slave clock
                     t0 = m["t0"] - self.offset_ns  # the master's t0 on our clock
                     if t0 <= time.time_ns():
                         _say(role, "the announced t0 has already passed; starting late")
