@@ -65,8 +65,12 @@ def load_side(path: Path, role: str) -> SideData:
     for topic, names in _FIELDS.items():
         msgs = contents.topics.get(f"/{role}/{topic}", [])
         if not msgs:
+            if not contents.complete:
+                raise RunError(f"{path}: nothing to review, the file was cut before its "
+                               f"first complete chunk ({contents.note})")
+            found = ", ".join(sorted(contents.topics)[:8]) or "none"
             raise RunError(f"{path}: no messages on /{role}/{topic}; is this a {role} log "
-                           "written by this testbed?")
+                           f"written by this testbed? (topics in the file: {found})")
         n = min(len(msgs), len(t_ref)) if t_ref is not None else len(msgs)
         t = np.array([m[1]["t"] for m in msgs[:n]], dtype=float)
         if t_ref is None:
