@@ -17,7 +17,10 @@ Runs relay + slave + master (:func:`common.launcher.run_up`) on the paper scenar
 * ``steal_frac``: CPU time taken by the hypervisor during the run (``/proc/stat``),
   plus ``cpus`` and the loss/reject counts.
 
-Numbers are reported, never asserted; the machine is shared and noisy.
+Numbers are reported, never asserted; the machine is shared and noisy. Measured on the
+2-vCPU development machine while other test jobs ran (load ~4): default scheduler
+10-11 % of ticks caught up late, p99 lateness 30-40 ms; ``--rt-priority 50``
+(SCHED_FIFO, root) 0.3-0.5 % caught up, p99 140-200 us, relay release error p99 405 us.
 """
 
 from __future__ import annotations
@@ -126,7 +129,8 @@ def print_net_table(r: dict[str, Any]) -> None:
 def cmd_bench_net(args: Any) -> int:
     """``teleop bench net``."""
     result = bench_net(duration=args.duration or 15.0,
-                       lowlatency=getattr(args, "lowlatency", False))
+                       lowlatency=getattr(args, "lowlatency", False),
+                       rt_priority=getattr(args, "rt_priority", 0) or 0)
     text = json.dumps(result, indent=2)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
