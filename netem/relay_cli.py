@@ -133,7 +133,11 @@ def cmd_relay(args: argparse.Namespace) -> int:
     try:
         opts = options_from_args(args)
         run_relay(opts)
-    except (TeleopError, ValueError, FileNotFoundError, zenoh.ZError) as exc:
+    except zenoh.ZError as exc:
+        print(f"relay: error: {exc}\n(is another relay on that endpoint? pick another "
+              "with --listen)", file=sys.stderr)
+        return 2
+    except (TeleopError, ValueError, FileNotFoundError) as exc:
         print(f"relay: error: {exc}", file=sys.stderr)
         return 2
     return 0
