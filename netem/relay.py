@@ -27,7 +27,12 @@ Logging (``out_dir``): ``relay.mcap`` with one JSON message per packet on ``/lin
 for a dropped packet) and a final ``/relay/stats`` message (:data:`STATS_SCHEMA`). The
 sequence number and send time are peeked from the msgpack map (keys ``sq`` and ``t``);
 packets that do not decode are counted and still relayed. :func:`relay_stats` reads
-the file back.
+the file back; ``python -m netem.relay_bench`` measures transport and release error.
+
+Release error (actual minus intended) is ~3 us at p50; its tail is set by the other
+processes on the machine: p99 140-180 us on a moderately loaded 2-vCPU VM with the
+default scheduler, ~50 us with ``rt_priority`` (SCHED_FIFO) even under heavy load. At
+0 ms delay it measures the hand-off from the callback to the scheduler (~80 us p50).
 """
 
 from __future__ import annotations

@@ -63,7 +63,8 @@ def add_relay_arguments(p: argparse.ArgumentParser) -> None:
     z.add_argument("--out", metavar="DIR", help="write DIR/relay.mcap")
     z.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     z.add_argument("--rt", type=int, default=0, metavar="PRIO",
-                   help="SCHED_FIFO priority where permitted (default 0: off)")
+                   help="SCHED_FIFO priority where permitted, e.g. 50: cuts the release "
+                        "error tail under CPU load (default 0: off)")
     z.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_US,
                    help=f"spin this long before each release (default {DEFAULT_SPIN_US:g})")
 
