@@ -24,8 +24,9 @@ Gaussian noise and smoothed by a first-order low-pass filter (a force/torque sen
 
 ``measure`` reads the contact points of the last physics step, so it is called once per
 tick before the controller runs (as ``common.lockstep`` does). ``contact_info`` returns
-the per-tick diagnostics: contact flag, number of points, penetration depth and the
-magnitude and planar components of the contact force F_c.
+the per-tick diagnostics: contact flag, number of points, penetration depth, the
+magnitude and planar components of the total contact force F_c, the mean contact
+position (px, py) and the touching link (-1 if several).
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ class Wall(Environment):
     @staticmethod
     def _empty_info() -> dict[str, float]:
         return {"in_contact": 0.0, "points": 0.0, "penetration": 0.0, "force": 0.0,
-                "fx": 0.0, "fy": 0.0}
+                "fx": 0.0, "fy": 0.0, "px": 0.0, "py": 0.0, "link": -1.0}
 
     @property
     def normal(self) -> tuple[float, float]:
@@ -154,16 +155,22 @@ class Wall(Environment):
         c = self.cfg
         tau = [0.0] * c.n_joints
         contacts = self.contact_forces()
-        fx = fy = 0.0
+        fx = fy = px = py = 0.0
         depth = 0.0
+        links = set()
         for link, pos, force, dist in contacts:
             jt = self._jacobian_t_force(q, link, pos, force)
             tau = [a + b for a, b in zip(tau, jt, strict=True)]
             fx += force[0]
             fy += force[1]
+            px += pos[0] / len(contacts)
+            py += pos[1] / len(contacts)
             depth = max(depth, -dist)
+            links.add(link)
         self._info = {"in_contact": 1.0 if contacts else 0.0, "points": float(len(contacts)),
-                      "penetration": depth, "force": math.hypot(fx, fy), "fx": fx, "fy": fy}
+                      "penetration": depth, "force": math.hypot(fx, fy), "fx": fx, "fy": fy,
+                      "px": px, "py": py,
+                      "link": float(links.pop()) if len(links) == 1 else -1.0}
         if c.noise_std > 0:
             tau = [v + self._rng.gauss(0.0, c.noise_std) for v in tau]
         if c.filter_hz > 0:
