@@ -19,13 +19,15 @@ from common.scenario import load_scenario
 
 
 def bench_logging_overhead(scenario: str = "paper-sim", predictor: str = "proposed",
-                           repeats: int = 3) -> dict[str, Any]:
+                           repeats: int = 3, overrides: list[str] | None = None
+                           ) -> dict[str, Any]:
     """Best-of-``repeats`` lock-step wall time with logging on and off, and the overhead.
 
+    ``overrides`` are scenario ``KEY=VALUE`` overrides (e.g. a shorter ``duration_s``).
     Returns a flat dict (JSON-ready) with ``wall_s_off``, ``wall_s_on``,
     ``overhead_pct`` and the per-run times.
     """
-    sc = load_scenario(scenario)
+    sc = load_scenario(scenario, overrides)
     repeats = max(1, int(repeats))
     off: list[float] = []
     on: list[float] = []

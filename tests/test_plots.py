@@ -142,3 +142,13 @@ def test_compare(paper_runs: dict[str, Path], tmp_path: Path,
     assert main(["compare", runs[0], "--json", "--window", "6:15"]) == 0
     js = json.loads(capsys.readouterr().out)
     assert js["runs"][0]["metrics"]["window"][0] == pytest.approx(6.0)
+
+
+def test_bench_logging_smoke(capsys: pytest.CaptureFixture[str]) -> None:
+    from common.bench_logging import bench_logging_overhead
+
+    r = bench_logging_overhead(repeats=1, overrides=["duration_s=0.3"])
+    assert r["ticks"] == 300 and r["wall_s_on"] > 0 and r["wall_s_off"] > 0
+    assert r["overhead_pct"] == pytest.approx(
+        100 * (r["wall_s_on"] - r["wall_s_off"]) / r["wall_s_off"])
+    assert r["log_bytes"] > 0
