@@ -5,10 +5,13 @@ files written, including the Foxglove poses), alternating so that a busy machine
 affects both alike, and reports the best wall time of each and the overhead
 ``(on - off) / off`` in percent. The wall time of a run includes closing the logs
 (waiting for complete, indexed files), so the figure is the full cost to the user.
+The writer runs in a child process on the other core, so the overhead depends on how
+busy the machine is; the 1-minute load average is reported with the figures.
 """
 
 from __future__ import annotations
 
+import os
 import platform
 import tempfile
 from pathlib import Path
@@ -49,5 +52,6 @@ def bench_logging_overhead(scenario: str = "paper-sim", predictor: str = "propos
         "us_per_tick_on": best_on / sc.n_ticks * 1e6,
         "log_bytes": max(sizes),
         "wall_s_off_all": off, "wall_s_on_all": on,
+        "load_avg_1min": os.getloadavg()[0], "cpus": os.cpu_count() or 0,
         "python": platform.python_version(), "machine": platform.machine(),
     }
