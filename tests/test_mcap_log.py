@@ -5,14 +5,20 @@ from __future__ import annotations
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
 import time
+import zlib
 from pathlib import Path
 
 import jsonschema
 import pytest
+import zstandard
+from mcap.reader import SeekingReader
+from mcap.records import Chunk, MessageIndex
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from common import foxglove_schemas as fx
@@ -61,6 +67,65 @@ def test_round_trip(tmp_path: Path, backend: str) -> None:
     assert timing[0] == (0, {"late_us": None})  # NaN -> null; sorted by log time
     assert [t for t, _ in timing] == sorted(t for t, _ in timing)
     assert c.library.startswith("teleop-testbed") and c.profile == ""
+
+
+def _check_indexes(path: Path) -> int:
+    """Check the summary against the data: chunk indexes, message indexes, statistics."""
+    with open(path, "rb") as f:
+        reader = SeekingReader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        counts: dict[int, int] = {}
+        for ci in summary.chunk_indexes:
+            f.seek(ci.chunk_start_offset)
+            records = list(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+            chunk = records[0]
+            assert isinstance(chunk, Chunk)
+            assert ci.chunk_length == 9 + 8 + 8 + 8 + 4 + 4 + 4 + 8 + len(chunk.data)
+            data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+            assert zlib.crc32(data) == chunk.uncompressed_crc
+            times = []
+            for cid, off in ci.message_index_offsets.items():
+                f.seek(off)
+                mi = next(StreamReader(f, skip_magic=True).records)
+                assert isinstance(mi, MessageIndex) and mi.channel_id == cid
+                assert [t for t, _ in mi.records] == sorted(t for t, _ in mi.records)
+                for t, o in mi.records:
+                    op, ln, ch, _seq, log_time = struct.unpack_from("<BQHIQ", data, o)
+                    assert (op, ch, log_time) == (0x05, cid, t)
+                    times.append(t)
+                counts[cid] = counts.get(cid, 0) + len(mi.records)
+            assert (min(times), max(times)) == (ci.message_start_time, ci.message_end_time)
+        stats = summary.statistics
+        assert stats.channel_message_counts == counts
+        assert stats.message_count == sum(counts.values())
+        assert stats.chunk_count == len(summary.chunk_indexes)
+        # the library's indexed reader: topic filter, time range, reverse order
+        some = list(reader.iter_messages(topics=["/master/state"], starting_at=10_000_000,
+                                         ending_before=20_000_000))
+        assert [m.log_time for _, _, m in some] == [1_000_000 * i for i in range(10, 20)]
+        rev = [m.log_time for _, _, m in reader.iter_messages(reverse=True)]
+        assert rev == sorted(rev, reverse=True)
+        return stats.message_count
+
+
+@pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
+def test_file_structure_is_consistent(tmp_path: Path, chunk_size: int) -> None:
+    path = tmp_path / "s.mcap"
+    msgs = _write_sample(path, "thread", n=2000, chunk_size=chunk_size)
+    assert _check_indexes(path) == len(msgs) + len(msgs) // 10 + 1
+
+
+def test_out_of_order_log_times_are_indexed_and_read_sorted(tmp_path: Path) -> None:
+    path = tmp_path / "ooo.mcap"
+    times = [(i * 7919) % 1000 for i in range(1000)]  # a permutation of 0..999
+    with McapLog(path, backend="thread") as log:
+        ch = log.channel("/master/state", "S", {"type": "object"})
+        for t in times:
+            log.write(ch, 1_000_000 * t, {"t": t})
+    _check_indexes(path)
+    got = read_mcap(path).topics["/master/state"]
+    assert [m["t"] for _, m in got] == list(range(1000))
 
 
 def test_channel_conflict_close_idempotent_and_stats(tmp_path: Path) -> None:
@@ -135,6 +200,14 @@ def test_truncated_copies_are_recovered(tmp_path: Path) -> None:
             assert c.metadata["run"]["program"] == "master"
     # cutting only the summary loses no messages
     assert last == full.recovered_messages
+    # a damaged byte in the middle: every intact chunk before it is kept
+    broken = bytearray(data)
+    broken[len(data) // 2] ^= 0xFF
+    (tmp_path / "broken.mcap").write_bytes(bytes(broken))
+    c = read_mcap(tmp_path / "broken.mcap")
+    assert not c.complete and c.note.startswith("damaged file"), c.note
+    seqs = [m["seq"] for _, m in c.topics["/master/state"]]
+    assert 0 < len(seqs) < len(msgs) and seqs == list(range(len(seqs)))
 
 
 _KILL_WRITER = textwrap.dedent(
@@ -234,6 +307,23 @@ def test_reader_errors(tmp_path: Path) -> None:
     with pytest.raises(McapReadError, match="'cdr'") as e:
         read_mcap(cdr)
     assert str(cdr) in str(e.value) and "/ros" in str(e.value)
+
+
+def test_reader_reads_files_from_the_mcap_library_writer(tmp_path: Path) -> None:
+    path = tmp_path / "lib.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("S", "jsonschema", b'{"type": "object"}')
+        cid = w.register_channel("/x", "json", sid)
+        for i in range(100):
+            w.add_message(cid, 1000 - i, b'{"i": %d}' % i, 1000 - i)
+        w.add_metadata("run", {"program": "lib"})
+        w.finish()
+    c = read_mcap(path)
+    assert c.complete and c.recovered_messages == 100
+    assert [m["i"] for _, m in c.topics["/x"]] == list(range(99, -1, -1))
+    assert c.schemas["/x"] == ("S", {"type": "object"}) and c.metadata["run"]["program"] == "lib"
 
 
 def _compose(transforms: list[dict], frame: str) -> tuple[float, float, float]:
