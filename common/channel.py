@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections import deque
 from typing import Any
 
 from netem import LinkModel
@@ -24,9 +25,16 @@ class LockstepChannel:
         self.sent = 0
         self.delivered = 0
         self.lost = 0
+        fixed = link.fixed_delay_s
+        # a constant delay keeps send order: a FIFO of (release, msg) replaces the heap
+        self._fixed_ticks = int(round(fixed / dt)) if fixed is not None else None
+        self._fifo: deque[tuple[int, Any]] = deque()
 
     def send(self, k: int, msg: Any) -> None:
         self.sent += 1
+        if self._fixed_ticks is not None:
+            self._fifo.append((k + self._fixed_ticks, msg))
+            return
         delays = self.link.decide(k * self.dt)
         if not delays:
             self.lost += 1
@@ -36,6 +44,9 @@ class LockstepChannel:
 
     def deliver(self, k: int) -> list[Any]:
         out = []
+        fifo = self._fifo
+        while fifo and fifo[0][0] <= k:
+            out.append(fifo.popleft()[1])
         heap = self._heap
         while heap and heap[0][0] <= k:
             out.append(heapq.heappop(heap)[2])

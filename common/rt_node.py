@@ -13,8 +13,11 @@ sides at once, here for one):
    :class:`~common.wire.RxFilter` (malformed, stale, duplicate... are rejected and
    counted, every arrival is logged on ``/<role>/rx``); a message stamped before t0
    cannot belong to the run and is rejected as ``stale``;
-4. ``node.finish_tick`` with the newest accepted message, its age
-   ``n = round((t_tick - t_send + offset) / dt)`` in ticks;
+4. ``node.finish_tick`` with the newest accepted message and its age in ticks on the
+   common timeline, ``n = k - k_sample`` (both sides count ticks from the same t0 on
+   synchronized clocks, so this is the measured delay quantized to ticks and is immune
+   to a late or catching-up loop; the wall-clock one-way delay t_recv - t_send of every
+   message is logged on ``/<role>/rx`` and reviewed as ``delay_m2s``/``delay_s2m``);
 5. step the arm; log the tick record and ``/loop/timing``.
 
 Subscriber callbacks only store; all work happens in the loop. If the loop falls more
@@ -492,8 +495,9 @@ class RtNode:
                             win_sync = math.sqrt(sum((qo[j] - m.q[j]) ** 2
                                                      for j in range(n_j)))
                 if sample_msg is not None:
-                    n = int(round((t_ns - sample_msg.t_ns + offset) / dt_ns))
-                    sample.n = max(0, min(n, max_n))
+                    # age on the common tick timeline (t0 + k dt on both hosts' synchronized
+                    # clocks): immune to this loop's own lateness and catch-up ticks
+                    sample.n = max(0, min(k - sample_msg.k, max_n))
                     silent = t_ns - filt.newest_recv_ns > peer_timeout_ns
                 else:
                     silent = t > 1.0 + self.nominal_rx_delay_s

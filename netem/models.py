@@ -54,6 +54,7 @@ from netem._config import (
 from netem.jitter import JitterConfig, JitterProcess
 from netem.loss import (
     LossConfig,
+    NoLoss,
     NoLossConfig,
     loss_config_from_dict,
     loss_config_to_dict,
@@ -61,6 +62,7 @@ from netem.loss import (
 )
 from netem.profiles import (
     ConstantConfig,
+    ConstantProfile,
     DelayProfile,
     ProfileConfig,
     TraceConfig,
@@ -180,6 +182,18 @@ class LinkModel:
         self._last_release = -math.inf  # latest release time of any copy so far
         self._stats = {"sent": 0, "dropped": 0, "delivered": 0, "duplicated": 0,
                        "reordered": 0, "held": 0}
+        # a plain constant delay (no jitter, loss, duplication or rate limit) needs no
+        # random draws: decide() takes a fast path with identical results
+        self._fixed: tuple[float] | None = None
+        if (isinstance(self.profile, ConstantProfile) and not self.jitter.enabled
+                and isinstance(self.loss, NoLoss) and self._p_dup <= 0.0
+                and self._bytes_per_s <= 0.0):
+            self._fixed = (max(0.0, self.profile.delay_s(0.0)),)
+
+    @property
+    def fixed_delay_s(self) -> float | None:
+        """The delay of every packet when the link is a plain constant delay, else None."""
+        return self._fixed[0] if self._fixed is not None else None
 
     def nominal_delay_s(self, t: float) -> float:
         """Base delay (profile, trace or constant) at time ``t``, without jitter, >= 0."""
@@ -206,6 +220,9 @@ class LinkModel:
             raise ValueError(f"size_bytes must be >= 0, got {size_bytes!r}")
         st = self._stats
         st["sent"] += 1
+        if self._fixed is not None:
+            st["delivered"] += 1
+            return self._fixed
         jitter = self.jitter.next()  # advances for every sent packet, lost or not
         duplicated = self._dup.next() < self._p_dup
         if self.loss.lost():
