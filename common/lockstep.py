@@ -75,18 +75,15 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
                                            seed=scenario.seed * 2 + i), dt)
              for i, d in enumerate(("m2s", "s2m"))}
     sink: LockstepLogSink | None = None
+    contact_keys = tuple(env.contact_info())  # empty unless the environment has contact
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         sink = LockstepLogSink(out_dir, {role: {
             "program": role, "mode": "lockstep", "scenario": scenario.name,
             "predictor": predictor, "dt": repr(dt), "seed": str(scenario.seed),
             "duration_s": repr(scenario.duration_s),
-            SCENARIO_TOML_KEY: scenario_toml(scenario.raw)} for role in ("master", "slave")}, dt)
-    contact_log = None  # /slave/contact, for environments that report contact
-    if out_dir is not None and env.contact_info():
-        from common.contact_log import ContactLog
-
-        contact_log = ContactLog.open(out_dir, {"program": "slave", "mode": "lockstep"})
+            SCENARIO_TOML_KEY: scenario_toml(scenario.raw)} for role in ("master", "slave")}, dt,
+            contact_keys)
     master, slave = nodes["master"], nodes["slave"]
     arm_m, arm_s = arms["master"], arms["slave"]
     m2s, s2m = links["m2s"], links["s2m"]
@@ -110,17 +107,13 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
             arm_m.step([rec_m.tau_cmd[0] + tau_op[0], rec_m.tau_cmd[1] + tau_op[1]])
             arm_s.step(rec_s.tau_cmd)
             if sink is not None:
-                sink.add(rec_m, rec_s)
-            if contact_log is not None:
-                contact_log.write(k, t, int(round(k * dt * 1e9)), env.contact_info())
+                sink.add(rec_m, rec_s, env.contact_info() if contact_keys else None)
             if progress and k % report_every == 0:
                 print(f"\r  lock-step {t:6.1f} / {scenario.duration_s:.1f} s", end="",
                       file=sys.stderr, flush=True)
     finally:
         if sink is not None:
             sink.close()
-        if contact_log is not None:
-            contact_log.close()
         for arm in arms.values():
             arm.close()
     wall = time.perf_counter() - t0

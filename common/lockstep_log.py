@@ -7,7 +7,8 @@ the raw bytes every ``batch`` ticks over a pipe to one child process (pickling t
 records instead cost ~16 us per tick, more than the MCAP writing). The child rebuilds
 the records, expands them into the normal per-topic messages with the same
 ``NodeLogger`` the real-time programs use and writes ``master.mcap`` and
-``slave.mcap``. If the engine dies, the child sees end-of-file on the pipe and
+``slave.mcap`` (with the slave's ``/slave/contact`` diagnostics when its environment
+reports contact). If the engine dies, the child sees end-of-file on the pipe and
 finishes both files.
 """
 
@@ -38,8 +39,10 @@ def record_from_row(v: list[float]) -> TickRecord:
                       int(v[24]), int(v[25]), v[26:29])
 
 
-def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: float) -> None:
+def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: float,
+            contact_keys: tuple[str, ...]) -> None:
     """Child process: turn batches of (master, slave) records into the two MCAP logs."""
+    from common.contact_log import ContactLog
     from common.mcap_log import McapLog
     from common.topics import NodeLogger
 
@@ -50,6 +53,8 @@ def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: fl
     from common.foxglove_log import PoseLogger  # Foxglove 3D poses at 50 Hz
 
     pm, ps = (PoseLogger(logs[role], role) for role in ROLES)
+    contact = ContactLog(logs["slave"]) if contact_keys else None
+    stride = 2 * ROW + len(contact_keys)
     try:
         while True:
             try:
@@ -61,7 +66,7 @@ def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: fl
             values = array("d")
             values.frombytes(data)
             flat = values.tolist()
-            for i in range(0, len(flat), 2 * ROW):
+            for i in range(0, len(flat), stride):
                 rec_m = record_from_row(flat[i:i + ROW])
                 rec_s = record_from_row(flat[i + ROW:i + 2 * ROW])
                 k = rec_m.k
@@ -71,6 +76,9 @@ def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: fl
                 ls.write(rec_s, t, t_ns)
                 pm.write(t_ns, rec_m.q)
                 ps.write(t_ns, rec_s.q)
+                if contact is not None:
+                    values_c = flat[i + 2 * ROW:i + stride]
+                    contact.write(k, t, t_ns, dict(zip(contact_keys, values_c, strict=True)))
     finally:
         for log in logs.values():
             log.close()
@@ -91,23 +99,29 @@ class LockstepLogSink:
     """Collects both sides' TickRecords and streams them to the writer process."""
 
     def __init__(self, out_dir: Path, metadata: dict[str, dict[str, str]], dt: float,
-                 batch: int = 250) -> None:
+                 contact_keys: tuple[str, ...] = (), batch: int = 250) -> None:
         method = "fork" if sys.platform.startswith("linux") else "spawn"
         ctx = mp.get_context(method)
         self._recv, self._send = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_worker, name="lockstep-log",
-                                 args=(self._recv, str(out_dir), metadata, dt), daemon=True)
+                                 args=(self._recv, str(out_dir), metadata, dt, contact_keys),
+                                 daemon=True)
         self._proc.start()
         self._recv.close()  # the child owns the receiving end
         _grow_pipe(self._send.fileno())
         self._buf = array("d")
         self._limit = batch * 2 * ROW
+        self._contact_keys = contact_keys
         self._closed = False
 
-    def add(self, rec_m: TickRecord, rec_s: TickRecord) -> None:
+    def add(self, rec_m: TickRecord, rec_s: TickRecord,
+            contact: dict[str, float] | None = None) -> None:
+        """Queue one tick; ``contact`` holds the slave's ``contact_keys`` values, if any."""
         buf = self._buf
         buf.extend(record_row(rec_m))
         buf.extend(record_row(rec_s))
+        if contact is not None:
+            buf.extend([contact[key] for key in self._contact_keys])
         if len(buf) >= self._limit:
             self._send.send_bytes(buf)
             self._buf = array("d")

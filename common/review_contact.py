@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from common.contact_log import CONTACT_FILE, CONTACT_TOPIC
+from common.contact_log import CONTACT_TOPIC
 from common.review import register_metrics
 from common.run_data import RunData
 
@@ -44,16 +44,8 @@ MIN_STATIC_S = 1.0  # shortest static-contact window found automatically [s]
 
 
 def contact_messages(run: RunData) -> list[tuple[int, dict[str, Any]]]:
-    """The run's ``/slave/contact`` messages (from slave.mcap or contact.mcap)."""
-    msgs = run.slave_raw.extra_topics.get(CONTACT_TOPIC) or []
-    if not msgs and (run.path / CONTACT_FILE).exists():
-        from common.mcap_read import McapReadError, read_mcap
-
-        try:
-            msgs = read_mcap(run.path / CONTACT_FILE).topics.get(CONTACT_TOPIC, [])
-        except McapReadError:
-            msgs = []
-    return msgs
+    """The run's ``/slave/contact`` messages (in slave.mcap)."""
+    return run.slave_raw.extra_topics.get(CONTACT_TOPIC) or []
 
 
 def contact_series(run: RunData) -> dict[str, np.ndarray] | None:

@@ -59,6 +59,8 @@ from typing import Any
 
 import msgpack
 
+from common.contact_log import ContactLog
+from common.foxglove_log import PoseLogger
 from common.mcap_log import McapLog
 from common.node import PeerSample, TeleopNode
 from common.rt_loop import RateLoop, freeze_gc, try_realtime
@@ -405,6 +407,8 @@ class RtNode:
         o, role = self.o, self.role
         dt, dt_ns, n_ticks = self.dt, self.dt_ns, self.n_ticks
         logger = NodeLogger(log, role)
+        poses = PoseLogger(log, role)  # Foxglove 3D panel, 50 Hz
+        contact = ContactLog(log) if env is not None and env.contact_info() else None
         ch_timing = log.channel("/loop/timing", TIMING_SCHEMA["title"], TIMING_SCHEMA)
         ch_rx = log.channel(f"/{role}/rx", RX_SCHEMA["title"], RX_SCHEMA)
         filt = RxFilter(expected_kind=KIND[PEER[role]], max_delay_s=10.0,
@@ -515,6 +519,9 @@ class RtNode:
                 else:
                     arm.step(rec.tau_cmd)
                 logger.write(rec, t, t_ns)
+                poses.write(t_ns, q)
+                if contact is not None:
+                    contact.write(k, t, t_ns, env.contact_info())
                 write(ch_timing, t_ns, {"t": t, "k": k, "lateness_us": lateness_us,
                                         "missed": catchup})
                 if catchup:
