@@ -11,7 +11,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from common.operators import config_from_dict
+from common.registry import build_from_table
 
 
 class Environment(ABC):
@@ -43,13 +43,8 @@ def register_environment(cls: type[Environment]) -> type[Environment]:
 
 
 def make_environment(table: dict[str, Any]) -> Environment:
-    table = dict(table)
-    kind = table.pop("kind", "free")
-    if kind not in ENVIRONMENTS:
-        raise ValueError(
-            f"[environment] kind {kind!r} unknown; choose one of {sorted(ENVIRONMENTS)}")
-    cls = ENVIRONMENTS[kind]
-    return cls(config_from_dict(cls.config_cls, table, f"[environment] kind={kind}"))
+    """Environment from a scenario's ``[environment]`` table (``kind`` selects it)."""
+    return build_from_table(ENVIRONMENTS, table, "environment", "free")
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, ClassVar
+
+from common.registry import build_from_table
 
 
 class Operator(ABC):
@@ -36,26 +38,9 @@ def register_operator(cls: type[Operator]) -> type[Operator]:
     return cls
 
 
-def config_from_dict(cls: type, table: dict[str, Any], where: str) -> Any:
-    """Build a config dataclass from a TOML table, rejecting unknown keys clearly."""
-    names = {f.name for f in fields(cls)}
-    unknown = set(table) - names
-    if unknown:
-        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(names)}")
-    try:
-        return cls(**table)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: {exc}") from None
-
-
 def make_operator(table: dict[str, Any]) -> Operator:
     """Operator from a scenario's ``[operator]`` table (``kind`` selects the model)."""
-    table = dict(table)
-    kind = table.pop("kind", "sinusoid_window")
-    if kind not in OPERATORS:
-        raise ValueError(f"[operator] kind {kind!r} unknown; choose one of {sorted(OPERATORS)}")
-    cls = OPERATORS[kind]
-    return cls(config_from_dict(cls.config_cls, table, f"[operator] kind={kind}"))
+    return build_from_table(OPERATORS, table, "operator", "sinusoid_window")
 
 
 @dataclass(frozen=True)
