@@ -171,8 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--predictor", default="proposed", choices=predictors)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--duration", type=float, help="net: seconds of real time (default 15)")
-    p.add_argument("--rt-priority", type=int, default=0,
-                   help="net: SCHED_FIFO priority for the three programs (0: off)")
+    p.add_argument("--rt-priority", type=int, default=50,
+                   help="net: SCHED_FIFO priority for the three programs where permitted "
+                        "(default 50, as teleop up; 0: off)")
+    p.add_argument("--lowlatency", action="store_true",
+                   help="net: Zenoh's lowlatency transport in all three programs")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--output", help="also write the JSON to this file")
     p.set_defaults(func=cmd_bench)

@@ -294,8 +294,9 @@ def add_up_arguments(p: Any) -> None:
     p.add_argument("--start-delay", type=float, default=4.0,
                    help="seconds from launch to the common start t0 (default 4)")
     p.add_argument("--lowlatency", action="store_true", help="Zenoh lowlatency transport")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="SCHED_FIFO priority for all three where permitted")
+    p.add_argument("--rt-priority", type=int, default=50, metavar="N",
+                   help="SCHED_FIFO priority for all three programs where permitted, "
+                        "else the normal scheduler (default 50; 0: off)")
     p.add_argument("--gui", action="store_true", help="PyBullet windows for both arms")
     p.add_argument("--clock-sync", action="store_true",
                    help="NTP-style clock offset between master and slave (direct link)")
