@@ -133,15 +133,16 @@ class TeleopNode:
                     peer: PeerSample | None) -> TickRecord:
         """Predict, generate, control and advance one tick (see module doc)."""
         k = self.k
-        if peer is None:
+        if peer is None:  # nothing received yet: the peer's initial state at t = 0
             r_s, f_s, n, sample_k = self.peer_r0, self._zero, k, -1
+            self.last_n = -1  # reported as "no delay measured yet"
         else:
             r_s = peer.r
             f_s = [-self.sign * t for t in peer.tau]
             n, sample_k = peer.n, peer.k
             if peer.peer_delay_steps >= 0:
                 self.peer_delay_steps = peer.peer_delay_steps
-        self.last_n = n
+            self.last_n = n
         rhat = self.predictor.predict(r_s, f_s, n)
 
         n_rep = self.peer_delay_steps

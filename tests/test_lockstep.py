@@ -98,3 +98,17 @@ def test_adaptation_makes_tracking_converge() -> None:
     assert late < 0.3 * early
     assert late < 0.7 * late_fixed
     assert np.linalg.norm(theta - true) < 0.5 * np.linalg.norm(theta_fixed - true)
+
+
+def test_replicas_exact_when_forces_act_before_the_first_message(tmp_path: Path) -> None:
+    """The operator pushes from 0.1 s, before anything has crossed the 0.5 s delay: each
+    side's replica must still equal the other side's actual prediction at every tick."""
+    sc = load_scenario("paper-sim", ["duration_s=5", "operator.t_start=0.1",
+                                     "operator.t_end=4.1"])
+    for name in ("proposed", "conventional", "none"):
+        run_lockstep(sc, name, tmp_path / name)
+        m = compute_metrics(load_run(tmp_path / name))
+        assert m["replica_err_max"]["master"] < 1e-12, name
+        assert m["replica_err_max"]["slave"] < 1e-12, name
+        if name == "proposed":
+            assert m["pred_err_sd_max"] < 1e-12  # tau_env = 0: rhat_sd is exact
