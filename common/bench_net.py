@@ -85,7 +85,7 @@ def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
 
 
 def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool = False,
-              rt_priority: int = 0) -> dict[str, Any]:
+              rt_priority: int = 0, spin_us: float = 100.0) -> dict[str, Any]:
     """Run the benchmark (``duration`` seconds of real time plus start-up)."""
     overrides = ["link.m2s.delay_ms=0", "link.s2m.delay_ms=0"]
     before = cpu_times()
@@ -93,9 +93,11 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
         folder = Path(out) if out else Path(tmp)
         res = run_up(UpOptions(scenario="paper-sim", overrides=overrides, duration=duration,
                                out=folder, start_delay_s=3.0, lowlatency=lowlatency,
-                               rt_priority=rt_priority, quiet=True, review=False))
+                               rt_priority=rt_priority, spin_us=spin_us, quiet=True,
+                               review=False))
         result: dict[str, Any] = {"benchmark": "net", "duration_s": duration,
-                                  "lowlatency": lowlatency, "rt_priority": rt_priority}
+                                  "lowlatency": lowlatency, "rt_priority": rt_priority,
+                                  "spin_us": spin_us}
         result.update(analyse(folder, res["rss_mb"]))
     result["steal_frac"] = steal_time_fraction(before)
     result["cpus"] = os.cpu_count()
@@ -130,7 +132,8 @@ def cmd_bench_net(args: Any) -> int:
     """``teleop bench net``."""
     result = bench_net(duration=args.duration or 15.0,
                        lowlatency=getattr(args, "lowlatency", False),
-                       rt_priority=getattr(args, "rt_priority", 0) or 0)
+                       rt_priority=getattr(args, "rt_priority", 0) or 0,
+                       spin_us=getattr(args, "spin_us", 100.0))
     text = json.dumps(result, indent=2)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)

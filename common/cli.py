@@ -176,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 50, as teleop up; 0: off)")
     p.add_argument("--lowlatency", action="store_true",
                    help="net: Zenoh's lowlatency transport in all three programs")
+    p.add_argument("--spin-us", type=float, default=100.0,
+                   help="net: busy-wait before each deadline (default 100)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")
     p.add_argument("--output", help="also write the JSON to this file")
     p.set_defaults(func=cmd_bench)

@@ -109,6 +109,7 @@ class UpOptions:
     start_delay_s: float = 4.0
     lowlatency: bool = False
     rt_priority: int = 0
+    spin_us: float = 100.0
     gui: bool = False
     clock_sync: bool = False
     slave_listen: str | None = None
@@ -170,6 +171,8 @@ def run_up(o: UpOptions) -> dict[str, Any]:
     if o.rt_priority:
         relay_cmd += ["--rt", str(o.rt_priority)]
         node_common += ["--rt-priority", str(o.rt_priority)]
+    relay_cmd += ["--spin-us", str(o.spin_us)]
+    node_common += ["--spin-us", str(o.spin_us)]
     if o.gui:
         node_common.append("--gui")
     if o.clock_sync:
@@ -269,7 +272,7 @@ def cmd_up(args: Any) -> int:
     res = run_up(UpOptions(scenario=args.scenario, predictor=args.predictor,
                            overrides=list(args.set), duration=args.duration, out=out,
                            start_delay_s=args.start_delay, lowlatency=args.lowlatency,
-                           rt_priority=args.rt_priority, gui=args.gui,
+                           rt_priority=args.rt_priority, spin_us=args.spin_us, gui=args.gui,
                            clock_sync=args.clock_sync, slave_listen=args.slave_listen,
                            quiet=args.quiet))
     bad = {n: c for n, c in res["exit_codes"].items() if c not in (0, None)}
@@ -297,6 +300,8 @@ def add_up_arguments(p: Any) -> None:
     p.add_argument("--rt-priority", type=int, default=50, metavar="N",
                    help="SCHED_FIFO priority for all three programs where permitted, "
                         "else the normal scheduler (default 50; 0: off)")
+    p.add_argument("--spin-us", type=float, default=100.0,
+                   help="busy-wait before each deadline in all three programs (default 100)")
     p.add_argument("--gui", action="store_true", help="PyBullet windows for both arms")
     p.add_argument("--clock-sync", action="store_true",
                    help="NTP-style clock offset between master and slave (direct link)")

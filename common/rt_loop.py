@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 import time
 
 import numpy as np
@@ -139,6 +140,20 @@ class RateLoop:
         self.stats.record(now - deadline)
         self.k = k
         return k
+
+
+def set_timer_slack(ns: int = 1) -> bool:
+    """Set this thread's timer slack (Linux ``PR_SET_TIMERSLACK``; default 50 us) so timed
+    waits wake closer to their deadline. Returns False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
 
 
 def try_realtime(priority: int = 50) -> str:

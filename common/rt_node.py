@@ -63,7 +63,7 @@ from common.contact_log import ContactLog
 from common.foxglove_log import PoseLogger
 from common.mcap_log import McapLog
 from common.node import PeerSample, TeleopNode
-from common.rt_loop import RateLoop, freeze_gc, try_realtime
+from common.rt_loop import RateLoop, freeze_gc, set_timer_slack, try_realtime
 from common.scenario import load_scenario
 from common.topics import NodeLogger
 from common.wire import RX_REASONS, StateMsg, WireError, decode, encode
@@ -104,6 +104,7 @@ class RtOptions:
     config: str | None = None
     lowlatency: bool = False
     rt_priority: int = 0
+    spin_us: float = 100.0
     gui: bool = False
     t0_ns: int | None = None
     start_margin_s: float = 1.0
@@ -133,6 +134,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="Zenoh transport/unicast/lowlatency (relay must use it too)")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="SCHED_FIFO priority N where permitted (0: off)")
+    ap.add_argument("--spin-us", type=float, default=100.0,
+                    help="busy-wait this long before each tick's deadline, after sleeping "
+                         "(default 100)")
     ap.add_argument("--gui", action="store_true", help="show the arm in a PyBullet window")
     ap.add_argument("--t0-ns", type=int, help="common start time, CLOCK_REALTIME ns "
                                               "(default: negotiated through the relay)")
@@ -151,7 +155,7 @@ def options_from_args(role: str, a: argparse.Namespace) -> RtOptions:
     return RtOptions(role=role, scenario=a.scenario, predictor=a.predictor,
                      overrides=list(a.set), out=a.out, duration=a.duration, connect=a.connect,
                      listen=a.listen, config=a.config, lowlatency=a.lowlatency,
-                     rt_priority=a.rt_priority, gui=a.gui, t0_ns=a.t0_ns,
+                     rt_priority=a.rt_priority, spin_us=a.spin_us, gui=a.gui, t0_ns=a.t0_ns,
                      start_margin_s=a.start_margin, wait_timeout_s=a.wait_timeout,
                      clock_sync=a.clock_sync, sync_endpoint=a.sync_endpoint, quiet=a.quiet)
 
@@ -432,10 +436,11 @@ class RtNode:
         last_delay = float("nan")
         msg = StateMsg(kind=kind, seq=0, k=0, t_ns=0)
 
+        set_timer_slack(1)  # timed sleeps wake within ~40 us instead of ~90 us
         if o.rt_priority:
             _say(role, try_realtime(o.rt_priority))
         freeze_gc()
-        loop = RateLoop(period_ns=dt_ns)
+        loop = RateLoop(period_ns=dt_ns, spin_ns=int(o.spin_us * 1e3))
         mono_t0 = time.monotonic_ns() + (t0_ns - time.time_ns())
         loop.start(mono_t0)
         _say(role, f"running {self.duration:g} s at {1 / dt:.0f} Hz")

@@ -62,7 +62,7 @@ from netem.profiles import ConstantConfig, TraceConfig
 DIRECTIONS = ("m2s", "s2m")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_PREFIX = "teleop"
-DEFAULT_SPIN_US = 200.0
+DEFAULT_SPIN_US = 100.0
 MAX_WAIT_S = 0.05  # the scheduler re-checks stop/duration at least this often
 LOG_NAME = "relay.mcap"
 
@@ -230,20 +230,6 @@ class RelayOptions:
     spin_us: float = DEFAULT_SPIN_US
     switch_interval_us: float = 100.0
     scenario: str = ""
-
-
-def set_timer_slack(ns: int = 1) -> bool:
-    """Set this thread's timer slack (Linux ``PR_SET_TIMERSLACK``; default 50 us) so timed
-    waits wake closer to their deadline. Returns False where unsupported."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # PR_SET_TIMERSLACK
-    except (OSError, AttributeError):
-        return False
 
 
 def _percentiles_us(errors_ns: array.array) -> dict[str, float]:
@@ -417,7 +403,7 @@ class Relay:
 
     def run(self) -> dict[str, Any]:
         """Relay until :meth:`stop` or ``duration_s``; close and return :meth:`stats`."""
-        from common.rt_loop import freeze_gc, try_realtime
+        from common.rt_loop import freeze_gc, set_timer_slack, try_realtime
 
         o = self.opts
         if self.session is None:
