@@ -437,6 +437,10 @@ class RtNode:
         msg = StateMsg(kind=kind, seq=0, k=0, t_ns=0)
 
         set_timer_slack(1)  # timed sleeps wake within ~40 us instead of ~90 us
+        # the Zenoh callback must not wait 5 ms for the interpreter lock while the loop
+        # spins or catches up: that would inflate every measured arrival time
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(1e-4)
         if o.rt_priority:
             _say(role, try_realtime(o.rt_priority))
         freeze_gc()
@@ -542,6 +546,7 @@ class RtNode:
                         "missed": self.counters["catchup_ticks"], "rx": filt.accepted,
                         "rejected": filt.rejected, "peer_lost": peer_lost}), flush=True)
                     win_late_max = 0.0
+        sys.setswitchinterval(old_switch)
         stats = loop.stats.summary()
         return {
             "ticks": k, "n_ticks": n_ticks, "stopped_by": self.stop.signal or "duration",
