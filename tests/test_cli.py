@@ -1,0 +1,52 @@
+"""The command line as a user runs it: real subprocesses, real files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+def teleop(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_bounds_prints_the_paper_values() -> None:
+    res = teleop("bounds", "--scenario", "paper-sim")
+    assert res.returncode == 0, res.stderr
+    for value in ("0.1146", "0.0874", "0.3043"):
+        assert value in res.stdout
+    assert "NOT negative definite" not in res.stdout
+
+
+def test_sim_writes_logs_and_metrics_that_review_reproduces(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    res = teleop("sim", "--scenario", "paper-sim", "--predictor", "proposed",
+                 "--set", "duration_s=3", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "pos_sync_err_max" in res.stdout
+    for name in ("master.mcap", "slave.mcap", "metrics.json"):
+        assert (out / name).stat().st_size > 0
+    saved = json.loads((out / "metrics.json").read_text())
+    again = json.loads(teleop("review", str(out), "--json").stdout)
+    for key in ("pos_sync_err_max", "pred_err_md_max", "vel_sync_err_max"):
+        assert saved[key] == again[key]
+
+
+def test_bench_sim_runs_and_reports(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    res = teleop("bench", "sim", "--repeats", "1", "--json", "--output", str(out))
+    assert res.returncode == 0, res.stderr
+    result = json.loads(out.read_text())
+    assert result["ticks"] == 15000 and result["logging"] is True
+    assert result["realtime_factor"] > 0 and result["wall_s_best"] > 0
+
+
+def test_user_errors_are_one_line_with_exit_code_2(tmp_path: Path) -> None:
+    res = teleop("sim", "--set", "control.k=[1]", "--out", str(tmp_path / "x"))
+    assert res.returncode == 2
+    assert "k must have 2 entries" in res.stderr and "Traceback" not in res.stderr
+    res = teleop("review", str(tmp_path / "nowhere"))
+    assert res.returncode == 2 and "does not exist" in res.stderr
