@@ -107,9 +107,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "sim":
         result = bench.bench_sim(args.scenario, args.predictor, args.repeats)
     elif args.what == "logging":
-        from common.bench_logging import bench_logging_overhead
+        from common.bench_logging import bench_logging_overhead, realtime_lateness_with_logging
 
         result = bench_logging_overhead(args.scenario, args.predictor, args.repeats)
+        rt = realtime_lateness_with_logging(args.duration or 4.0)
+        for side in ("logging_off", "logging_on"):
+            for key in ("p50_us", "p99_us", "p999_us", "missed_frac"):
+                result[f"rt_{side}_{key}"] = rt[side][key]
     else:  # pragma: no cover - argparse restricts choices
         raise SystemExit(f"unknown benchmark {args.what}")
     bench.write_json(result, Path(args.output) if args.output else None)
