@@ -17,10 +17,12 @@ Runs relay + slave + master (:func:`common.launcher.run_up`) on the paper scenar
 * ``steal_frac``: CPU time taken by the hypervisor during the run (``/proc/stat``),
   plus ``cpus`` and the loss/reject counts.
 
-Numbers are reported, never asserted; the machine is shared and noisy. Measured on the
-2-vCPU development machine while other test jobs ran (load ~4): default scheduler
-10-11 % of ticks caught up late, p99 lateness 30-40 ms; ``--rt-priority 50``
-(SCHED_FIFO, root) 0.3-0.5 % caught up, p99 140-200 us, relay release error p99 405 us.
+Numbers are reported, never asserted; the machine is shared and noisy, and the same
+configuration varies by a factor of two or more between runs. On the 2-vCPU development
+machine, quiet, with the defaults (SCHED_FIFO 50, 100 us spin): loop p99 185-290 us,
+0.1-0.3 % of ticks caught up late, transport p50 540-640 us and p99 1.9-2.6 ms, relay
+release error p99 220-330 us; without SCHED_FIFO (``--rt-priority 0``) 0.5-0.6 % of ticks
+are late and p99 is 0.5-0.7 ms. See the README's benchmark section.
 """
 
 from __future__ import annotations
