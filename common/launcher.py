@@ -201,10 +201,14 @@ def run_up(o: UpOptions) -> dict[str, Any]:
     codes: dict[str, int | None] = {}
     t_start = time.monotonic()
     try:
-        relay = spawn("relay", relay_cmd)
+        # the common start; the relay runs its delay profiles on the same clock
+        t0_ns = time.time_ns() + int(o.start_delay_s * 1e9)
+        relay = spawn("relay", [*relay_cmd, "--t0-ns", str(t0_ns)])
         if not relay.ready.wait(30.0) or relay.proc.poll() is not None:
             raise RuntimeError("the relay did not start: " + " | ".join(relay.lines[-5:]))
-        t0_ns = time.time_ns() + int(o.start_delay_s * 1e9)
+        if time.time_ns() > t0_ns - 500_000_000:
+            raise RuntimeError("the relay took longer than --start-delay to start; "
+                               "give a larger --start-delay")
         node_t0 = [*node_common, "--t0-ns", str(t0_ns)]
         slave_extra = ["--listen", o.slave_listen] if o.slave_listen else []
         spawn("slave", [sys.executable, "-m", "slave_app", *node_t0, *slave_extra])

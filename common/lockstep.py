@@ -22,7 +22,7 @@ from common.operators import make_operator
 from common.run_scenario import SCENARIO_TOML_KEY, scenario_toml
 from common.scenario import Scenario
 from common.sim_arm import PyBulletArm
-from netem import LinkConfig, build_link
+from netem import LinkConfig, build_link, link_seeds
 
 
 @dataclass
@@ -71,9 +71,9 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
     operator = make_operator(scenario.operator)
     env = make_environment(scenario.environment)
     env.attach(arms["slave"])
+    seeds = link_seeds(scenario.seed)  # the relay's seeds: the same decisions
     links = {d: LockstepChannel(build_link(LinkConfig.from_dict(scenario.link.get(d, {})),
-                                           seed=scenario.seed * 2 + i), dt)
-             for i, d in enumerate(("m2s", "s2m"))}
+                                           seed=seeds[d]), dt) for d in ("m2s", "s2m")}
     sink: LockstepLogSink | None = None
     contact_keys = tuple(env.contact_info())  # empty unless the environment has contact
     if out_dir is not None:

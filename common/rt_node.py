@@ -34,7 +34,8 @@ the scenario's m2s delay), and the slave adopts it. Nothing moves before t0.
 
 Shutdown: at ``--duration``, on SIGINT or SIGTERM: undeclare, close the session, close
 the MCAP log (a complete, indexed file). A peer silent for more than 1 s plus the
-nominal delay is warned about once per outage and counted; the node keeps running on
+nominal delay (or, before its first message, not heard by t = 1 s plus the nominal
+delay) is warned about once per outage and counted; the node keeps running on
 its last sample.
 
 Once a second the program prints one ``STATUS {json}`` line on stdout (time, measured
@@ -249,6 +250,7 @@ class RtNode:
         cfg = make_config(listen=listen, connect=[o.connect], config_file=o.config,
                           lowlatency=o.lowlatency)
         self.session = open_session(cfg)
+        self.pub = self.sub = None  # closed by run()'s finally even if a declare fails
         self.pub = declare_state_publisher(self.session, TX_KEY[self.role])
         self.queue = SampleQueue(maxlen=8192)
         self.sub = self.session.declare_subscriber(RX_KEY[self.role], self.queue)
@@ -368,6 +370,7 @@ class RtNode:
         if env is not None:
             env.attach(arm)
         self.session = None
+        self._old_switch: float | None = None
         self.sync_session = self.sync_server = None
         log: McapLog | None = None
         status = 1
@@ -397,8 +400,10 @@ class RtNode:
                     self.sync_server.close()
             if self.sync_session is not None:
                 close_session(self.sync_session)
+            if self._old_switch is not None:
+                sys.setswitchinterval(self._old_switch)
             if self.session is not None:
-                close_session(self.session, self.sub, self.pub)
+                close_session(self.session, *(e for e in (self.sub, self.pub) if e is not None))
             if log is not None:
                 log.close()
             arm.close()
@@ -415,7 +420,9 @@ class RtNode:
         contact = ContactLog(log) if env is not None and env.contact_info() else None
         ch_timing = log.channel("/loop/timing", TIMING_SCHEMA["title"], TIMING_SCHEMA)
         ch_rx = log.channel(f"/{role}/rx", RX_SCHEMA["title"], RX_SCHEMA)
-        filt = RxFilter(expected_kind=KIND[PEER[role]], max_delay_s=10.0,
+        # a message older than the predictors' history is rejected as absurd_delay
+        filt = RxFilter(expected_kind=KIND[PEER[role]],
+                        max_delay_s=node.cfg.max_delay_steps * dt,
                         negative_tolerance_ns=2_000_000, offset_ns=self.offset_ns)
         counts = filt.counts
         offset = self.offset_ns
@@ -423,7 +430,7 @@ class RtNode:
         kind = KIND[role]
         is_master = role == "master"
         n_j = self.sc.control.n_joints
-        hist = 4096  # own joint angles by tick, for the live sync error
+        hist = node.cfg.max_delay_steps + 1  # own joint angles by tick, for the live sync error
         q_hist: list[list[float]] = [list(self.sc.q0[role])] * hist
         peer_timeout_ns = int((1.0 + self.nominal_rx_delay_s) * 1e9)
         peer_lost = False
@@ -439,7 +446,7 @@ class RtNode:
         set_timer_slack(1)  # timed sleeps wake within ~40 us instead of ~90 us
         # the Zenoh callback must not wait 5 ms for the interpreter lock while the loop
         # spins or catches up: that would inflate every measured arrival time
-        old_switch = sys.getswitchinterval()
+        self._old_switch = sys.getswitchinterval()  # restored in run()'s finally
         sys.setswitchinterval(1e-4)
         if o.rt_priority:
             _say(role, try_realtime(o.rt_priority))
@@ -546,7 +553,6 @@ class RtNode:
                         "missed": self.counters["catchup_ticks"], "rx": filt.accepted,
                         "rejected": filt.rejected, "peer_lost": peer_lost}), flush=True)
                     win_late_max = 0.0
-        sys.setswitchinterval(old_switch)
         stats = loop.stats.summary()
         return {
             "ticks": k, "n_ticks": n_ticks, "stopped_by": self.stop.signal or "duration",
@@ -573,8 +579,14 @@ def run_args(role: str, args: argparse.Namespace) -> int:
 
     try:
         return RtNode(options_from_args(role, args)).run()
-    except TeleopError as exc:
+    except (TeleopError, RuntimeError) as exc:
         print(f"teleop {role}: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # Zenoh's ZError: a bad endpoint or config file
+        if type(exc).__name__ != "ZError":
+            raise
+        print(f"teleop {role}: error: Zenoh refused the session: {exc}; check --connect, "
+              "--listen (e.g. tcp/127.0.0.1:7447) and --config", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -27,6 +27,8 @@ SCENARIO_DIR = Path(__file__).parent / "scenarios"
 TOP_KEYS = {"name", "description", "duration_s", "seed", "control", "master", "slave",
             "operator", "environment", "link", "bounds", "run"}
 ARM_KEYS = {"q0", "theta_hat0"}
+RUN_KEYS = {"max_delay_steps"}
+DEFAULT_MAX_DELAY_STEPS = 4000  # 4 s at 1 kHz
 
 
 def bundled_scenarios() -> list[str]:
@@ -103,6 +105,14 @@ class Scenario:
     def n_ticks(self) -> int:
         return int(round(self.duration_s / self.control.dt))
 
+    @property
+    def max_delay_steps(self) -> int:
+        """Longest delay (ticks) the predictors' histories cover: ``[run] max_delay_steps``.
+
+        Real-time receivers reject older messages as ``absurd_delay``, so a prediction
+        never uses a sample outside the history."""
+        return int(self.run.get("max_delay_steps", DEFAULT_MAX_DELAY_STEPS))
+
     def nominal_delay_steps(self, direction: str) -> int:
         """Base delay of a link direction ('m2s' or 's2m') in ticks, at t = 0."""
         from netem import LinkConfig, build_link
@@ -117,7 +127,7 @@ class Scenario:
         return NodeConfig(role=role, params=self.control, predictor=predictor,
                           q0=self.q0[role], peer_q0=self.q0[peer],
                           theta_hat0=self.theta_hat0[role],
-                          max_delay_steps=int(self.run.get("max_delay_steps", 4000)),
+                          max_delay_steps=self.max_delay_steps,
                           nominal_peer_delay_steps=self.nominal_delay_steps(direction))
 
 
@@ -157,13 +167,31 @@ def load_scenario(name_or_path: str, overrides: list[str] | None = None) -> Scen
     unknown = set(link) - {"m2s", "s2m"}
     if unknown:
         raise ScenarioError(f"[link]: unknown direction(s) {sorted(unknown)}; use m2s, s2m")
-    from netem import LinkConfig
+    run = data.get("run", {})
+    unknown = set(run) - RUN_KEYS
+    if unknown:
+        raise ScenarioError(f"[run]: unknown key(s) {sorted(unknown)}; allowed {sorted(RUN_KEYS)}")
+    max_steps = run.get("max_delay_steps", DEFAULT_MAX_DELAY_STEPS)
+    if not isinstance(max_steps, int) or isinstance(max_steps, bool) or not \
+            1 <= max_steps <= 600_000:
+        raise ScenarioError(f"[run] max_delay_steps must be an integer in 1..600000 (ticks), "
+                            f"got {max_steps!r}")
+    from netem import LinkConfig, build_link
 
     for direction in ("m2s", "s2m"):
         try:
-            LinkConfig.from_dict(link.get(direction, {}))
+            model = build_link(LinkConfig.from_dict(link.get(direction, {})), seed=0)
         except ValueError as exc:
             raise ScenarioError(f"[link.{direction}]: {exc}") from None
+        # the base delay over the run must fit the predictors' history
+        longest = max(model.nominal_delay_s(i * 0.01)
+                      for i in range(int(float(duration) / 0.01) + 1))
+        if longest > max_steps * control.dt:
+            raise ScenarioError(
+                f"[link.{direction}]: the base delay reaches {longest:.3f} s, longer than the "
+                f"predictors' history of {max_steps} ticks ({max_steps * control.dt:g} s); "
+                f"raise run.max_delay_steps (e.g. --set run.max_delay_steps="
+                f"{int(longest / control.dt * 1.5) + 1})")
     from common.environments import make_environment
     from common.operators import make_operator
 
@@ -176,4 +204,4 @@ def load_scenario(name_or_path: str, overrides: list[str] | None = None) -> Scen
                     duration_s=float(duration), seed=seed, control=control, q0=q0,
                     theta_hat0=theta, operator=data.get("operator", {}),
                     environment=data.get("environment", {}), link=link,
-                    bounds=data.get("bounds", {}), run=data.get("run", {}), raw=data)
+                    bounds=data.get("bounds", {}), run=run, raw=data)

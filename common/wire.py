@@ -13,7 +13,7 @@ key       field                 type        meaning
 ``r``     ``r``                 [f64, f64]  generator output r = qd_d + Lambda q_d
 ``q_d``   ``q_d``               [f64, f64]  generator position q_d
 ``qd_d``  ``qd_d``              [f64, f64]  generator velocity qd_d
-``tau``   ``tau``               [f64, f64]  force term: tau_op (master) / tau_env
+``tau``   ``tau``               [f64, f64]  raw external torque: tau_op (master) / tau_env
                                             (slave)
 ``q``     ``q``                 [f64, f64]  robot joint position
 ``qd``    ``qd``                [f64, f64]  robot joint velocity

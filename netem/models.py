@@ -262,6 +262,12 @@ class LinkModel:
         return max(0.0, delay)
 
 
+def link_seeds(seed: int) -> dict[str, int]:
+    """Per-direction model seeds of a run (``m2s``: 2 seed, ``s2m``: 2 seed + 1), shared by
+    the relay and the lock-step channel so both make the same decisions."""
+    return {"m2s": seed * 2, "s2m": seed * 2 + 1}
+
+
 def build_link(config: LinkConfig | Mapping[str, Any], seed: int | None = None) -> LinkModel:
     """A :class:`LinkModel` for ``config`` (a LinkConfig or its TOML table) and ``seed``.
 

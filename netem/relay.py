@@ -15,9 +15,10 @@ Timing. The subscriber callbacks only append ``(payload, t_arrival_ns)`` (CLOCK_
 to a queue and wake the scheduler. The scheduler (the thread calling :meth:`Relay.run`,
 normally the main thread) asks the direction's :class:`~netem.models.LinkModel`
 ``decide(t_arrival_s, len(payload))`` where ``t_arrival_s`` is the arrival time since the
-relay started (so time-varying profiles and traces start with the relay), pushes one heap
+run's common start ``t0_ns`` (``teleop up`` passes it, so time-varying profiles and traces
+line up with lock-step runs; without it, since the relay started), pushes one heap
 entry per copy at ``t_arrival_ns + delay`` and publishes each copy at that time: it
-sleeps until ``spin_us`` (default 200 us) before the release, then spins. The delay is
+sleeps until ``spin_us`` (default 100 us) before the release, then spins. The delay is
 applied from the relay's arrival time, so a receiver measures transport latency plus
 the configured delay. Loss, duplication and reordering happen exactly as the model says;
 copies due at the same instant leave in the order they were decided.
@@ -56,7 +57,7 @@ import msgpack
 import numpy as np
 
 from netem.loss import NoLossConfig, RandomLossConfig
-from netem.models import LinkConfig, LinkModel
+from netem.models import LinkConfig, LinkModel, link_seeds
 from netem.profiles import ConstantConfig, TraceConfig
 
 DIRECTIONS = ("m2s", "s2m")
@@ -115,11 +116,6 @@ def tx_key(prefix: str, direction: str) -> str:
 def rx_key(prefix: str, direction: str) -> str:
     """Key the relay republishes on (the receiver subscribes): ``{prefix}/{direction}/rx``."""
     return f"{prefix}/{direction}/rx"
-
-
-def link_seeds(seed: int) -> dict[str, int]:
-    """Per-direction model seeds, the same as the lock-step runner's (2 s, 2 s + 1)."""
-    return {d: seed * 2 + i for i, d in enumerate(DIRECTIONS)}
 
 
 def describe_link(cfg: LinkConfig) -> str:
@@ -230,6 +226,7 @@ class RelayOptions:
     spin_us: float = DEFAULT_SPIN_US
     switch_interval_us: float = 100.0
     scenario: str = ""
+    t0_ns: int | None = None  # the run's start (CLOCK_REALTIME): time 0 of delay profiles
 
 
 def _percentiles_us(errors_ns: array.array) -> dict[str, float]:
@@ -258,6 +255,7 @@ class Relay:
         self.session: Any = None
         self.log: Any = None
         self.t0_ns = 0
+        self.profile_t0_ns = 0
         self._heap: list[tuple[int, int, bytes, _Dir, _Packet]] = []
         self._order = itertools.count()
         self._closed = False
@@ -287,6 +285,9 @@ class Relay:
             d.publisher = declare_state_publisher(self.session, rx_key(o.prefix, d.name))
             d.subscriber = self.session.declare_subscriber(tx_key(o.prefix, d.name), d.inbox)
         self.t0_ns = time.time_ns()
+        # delay profiles and traces run on the run's clock (t = 0 at the common start, as
+        # in lock-step); without a given start they begin when the relay starts
+        self.profile_t0_ns = o.t0_ns if o.t0_ns is not None else self.t0_ns
 
     def startup_line(self) -> str:
         """The one-line startup message: endpoint, keys and delay models."""
@@ -346,7 +347,7 @@ class Relay:
         pkt = _Packet(d.received - 1, payload, arrival_ns)
         if pkt.seq is None:
             d.undecodable += 1
-        delays = d.model.decide((arrival_ns - self.t0_ns) * 1e-9, pkt.size)
+        delays = d.model.decide(max(0.0, (arrival_ns - self.profile_t0_ns) * 1e-9), pkt.size)
         if not delays:
             d.dropped += 1
             if self.log is not None:

@@ -62,6 +62,9 @@ def add_relay_arguments(p: argparse.ArgumentParser) -> None:
                    help="Zenoh lowlatency transport (master and slave must agree)")
     z.add_argument("--out", metavar="DIR", help="write DIR/relay.mcap")
     z.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    z.add_argument("--t0-ns", type=int, metavar="T",
+                   help="the run's common start (CLOCK_REALTIME ns), time 0 of delay profiles "
+                        "and traces (default: when the relay starts)")
     z.add_argument("--rt", type=int, default=0, metavar="PRIO",
                    help="SCHED_FIFO priority where permitted, e.g. 50: cuts the release "
                         "error tail under CPU load (default 0: off)")
@@ -121,7 +124,7 @@ def options_from_args(args: argparse.Namespace) -> Any:
                         config_file=args.config, lowlatency=args.lowlatency,
                         out_dir=Path(args.out) if args.out else None,
                         duration_s=args.duration, rt_priority=args.rt,
-                        spin_us=args.spin_us, scenario=sc.name)
+                        spin_us=args.spin_us, scenario=sc.name, t0_ns=args.t0_ns)
 
 
 def cmd_relay(args: argparse.Namespace) -> int:

@@ -54,8 +54,12 @@ def test_varying_delay_is_measured_per_tick(tmp_path: Path) -> None:
     late = t > 1.0
     assert n[late].min() >= 195 and n[late].max() <= 405
     assert n[late].max() - n[late].min() > 150
+    from common.bounds import scenario_bounds
+
     m = compute_metrics(run)
-    assert m["pos_sync_err_max"] < 0.0874  # still within the constant-delay bound
+    # within Lemma 3's bound for the longest delay of the profile (400 ms each way)
+    longest = load_scenario("paper-sim", ["link.m2s.delay_ms=400"])
+    assert m["pos_sync_err_max"] < scenario_bounds(longest)["pos_err"]
 
 
 def test_adaptation_makes_tracking_converge() -> None:

@@ -64,7 +64,7 @@ def test_missed_ticks_are_counted_and_skipped() -> None:
     assert loop.stats.count == 30
     assert loop.stats.count + loop.missed == ks[-1] + 1
     # after a skip, the returned tick is less than one period late
-    assert loop.stats.max_ns >= 0
+    assert 0 <= loop.stats.max_ns < 1_000_000
     s = loop.stats.summary()
     assert s["missed"] == loop.missed
     assert 0.0 < s["missed_frac"] < 1.0
