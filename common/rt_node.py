@@ -67,7 +67,7 @@ from common.node import PeerSample, TeleopNode
 from common.rt_loop import RateLoop, freeze_gc, set_timer_slack, try_realtime
 from common.scenario import load_scenario
 from common.topics import NodeLogger
-from common.wire import RX_REASONS, StateMsg, WireError, decode, encode
+from common.wire import StateMsg, WireError, decode, encode
 
 TX_KEY = {"master": "teleop/m2s/tx", "slave": "teleop/s2m/tx"}
 RX_KEY = {"master": "teleop/s2m/rx", "slave": "teleop/m2s/rx"}
@@ -421,11 +421,12 @@ class RtNode:
         ch_timing = log.channel("/loop/timing", TIMING_SCHEMA["title"], TIMING_SCHEMA)
         ch_rx = log.channel(f"/{role}/rx", RX_SCHEMA["title"], RX_SCHEMA)
         # a message older than the predictors' history is rejected as absurd_delay
+        # and one stamped before the run began (t0, on the sender's clock) as stale
+        offset = self.offset_ns
         filt = RxFilter(expected_kind=KIND[PEER[role]],
                         max_delay_s=node.cfg.max_delay_steps * dt,
-                        negative_tolerance_ns=2_000_000, offset_ns=self.offset_ns)
-        counts = filt.counts
-        offset = self.offset_ns
+                        negative_tolerance_ns=2_000_000, offset_ns=offset,
+                        min_send_ns=t0_ns - 1_000_000 + offset)
         pub_put, drain, write = self.pub.put, self.queue.drain, log.write
         kind = KIND[role]
         is_master = role == "master"
@@ -482,30 +483,16 @@ class RtNode:
                     try:
                         m = decode(data, filt.expected_kind)
                     except WireError as e:
-                        filt.received += 1
-                        counts[e.reason] += 1
+                        filt.count_undecodable(e.reason)
                         write(ch_rx, t_recv, {"t": t, "seq": -1, "k": -1, "t_send_ns": 0,
                                               "t_recv_ns": t_recv, "delay_s": None,
                                               "accepted": False, "reason": e.reason})
                         continue
-                    before = [counts[r] for r in RX_REASONS]
-                    if (m.t_ns - offset < t0_ns - 1_000_000  # sent before the run began
-                            and t_recv - m.t_ns + offset <= filt.max_delay_ns):
-                        filt.received += 1
-                        counts["stale"] += 1
-                        ok = False
-                    else:
-                        ok = filt.offer(m, t_recv)
-                    reason = ""
-                    if not ok:
-                        for r, b in zip(RX_REASONS, before, strict=True):
-                            if counts[r] != b:
-                                reason = r
-                                break
+                    ok = filt.offer(m, t_recv)
                     delay = (t_recv - m.t_ns + offset) * 1e-9
                     write(ch_rx, t_recv, {"t": t, "seq": m.seq, "k": m.k, "t_send_ns": m.t_ns,
                                           "t_recv_ns": t_recv, "delay_s": delay,
-                                          "accepted": ok, "reason": reason})
+                                          "accepted": ok, "reason": filt.last_reason})
                     if ok:
                         sample_msg = m
                         last_delay = delay
@@ -558,7 +545,7 @@ class RtNode:
             "ticks": k, "n_ticks": n_ticks, "stopped_by": self.stop.signal or "duration",
             "loop": stats, "rx": {"received": filt.received, "accepted": filt.accepted,
                                   "rejected": filt.rejected, "gaps": filt.gaps,
-                                  "reasons": {r: c for r, c in counts.items() if c}},
+                                  "reasons": {r: c for r, c in filt.counts.items() if c}},
             "queue_overflowed": self.queue.overflowed, "log": log.stats,
             "counters": dict(self.counters), "clock": self.clock, "rss_mb": peak_rss_mb(),
             "pid": os.getpid(),

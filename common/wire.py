@@ -202,8 +202,10 @@ class RxFilter:
         negative_tolerance_ns: int = 0,
         offset_ns: int = 0,
         dup_window: int = 1024,
+        min_send_ns: int | None = None,
     ) -> None:
         self.expected_kind = expected_kind
+        self.min_send_ns = min_send_ns  # sender-clock time before which messages are stale
         self.max_delay_ns = int(max_delay_s * 1e9)
         self.negative_tolerance_ns = int(negative_tolerance_ns)
         self.offset_ns = int(offset_ns)
@@ -218,6 +220,7 @@ class RxFilter:
         self.newest_delay_ns: int = 0
         self.received = 0  # every message offered, accepted or not
         self.accepted = 0
+        self.last_reason = ""  # why the last offered message was rejected ("" if accepted)
         self._recent: deque[int] = deque(maxlen=self._dup_window)
         self._recent_set: set[int] = set()
 
@@ -237,32 +240,38 @@ class RxFilter:
         return (t_recv_ns - msg.t_ns + offset_ns) * 1e-9
 
     def offer_bytes(self, data: bytes, t_recv_ns: int) -> StateMsg | None:
-        """Decode ``data`` and :meth:`offer` it; return the message if accepted."""
+        """Decode ``data`` and :meth:`offer` it; return the message if accepted
+        (otherwise :attr:`last_reason` says why)."""
         try:
             msg = decode(data, self.expected_kind)
         except WireError as e:
-            self.received += 1
-            self.counts[e.reason] += 1
+            self.count_undecodable(e.reason)
             return None
         return msg if self.offer(msg, t_recv_ns) else None
+
+    def count_undecodable(self, reason: str) -> None:
+        """Count a received message that :func:`decode` rejected with ``reason``."""
+        self.received += 1
+        self._reject(reason)
+
+    def _reject(self, reason: str) -> bool:
+        self.counts[reason] += 1
+        self.last_reason = reason
+        return False
 
     def offer(self, msg: StateMsg, t_recv_ns: int) -> bool:
         """Offer a decoded message received at ``t_recv_ns``; return True if it is the newest."""
         self.received += 1
         delay = t_recv_ns - msg.t_ns + self.offset_ns
         if delay < -self.negative_tolerance_ns:
-            self.counts["negative_delay"] += 1
-            return False
+            return self._reject("negative_delay")
         if delay > self.max_delay_ns:
-            self.counts["absurd_delay"] += 1
-            return False
+            return self._reject("absurd_delay")
+        if self.min_send_ns is not None and msg.t_ns < self.min_send_ns:
+            return self._reject("stale")  # sent before the run began
         newest = self.newest
         if newest is not None and (msg.seq <= newest.seq or msg.t_ns <= newest.t_ns):
-            if msg.seq in self._recent_set:
-                self.counts["duplicate"] += 1
-            else:
-                self.counts["stale"] += 1
-            return False
+            return self._reject("duplicate" if msg.seq in self._recent_set else "stale")
         if len(self._recent) == self._recent.maxlen:
             self._recent_set.discard(self._recent[0])
         self._recent.append(msg.seq)
@@ -271,4 +280,5 @@ class RxFilter:
         self.newest_recv_ns = t_recv_ns
         self.newest_delay_ns = delay
         self.accepted += 1
+        self.last_reason = ""
         return True

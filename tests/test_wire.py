@@ -225,3 +225,13 @@ def test_filter_reset() -> None:
     f.reset()
     assert f.newest is None and f.rejected == 0 and f.received == 0
     assert f.offer(make(0, T0), T0 + 1)  # a restarted sender is accepted after reset
+
+
+def test_filter_rejects_messages_sent_before_the_run_and_names_each_reason() -> None:
+    f = RxFilter("m2s", min_send_ns=T0)
+    assert not f.offer(make(0, T0 - MS), T0)  # stamped before the run's start
+    assert f.last_reason == "stale"
+    assert f.offer(make(1, T0 + MS), T0 + 2 * MS) and f.last_reason == ""
+    assert not f.offer(make(1, T0 + MS), T0 + 3 * MS) and f.last_reason == "duplicate"
+    assert f.offer_bytes(b"\xc1", T0) is None and f.last_reason == "undecodable"
+    assert f.counts["stale"] == 1 and f.received == 4
