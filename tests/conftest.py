@@ -10,17 +10,23 @@ from common.lockstep import run_lockstep
 from common.run_data import load_run
 from common.scenario import load_scenario
 
+PREDICTOR_NAMES = ("proposed", "conventional", "none")
+
+
+def run_each_predictor(factory: pytest.TempPathFactory, scenario: str) -> dict[str, Path]:
+    """A bundled scenario run in lock-step once with each predictor (MCAP logs on)."""
+    sc = load_scenario(scenario)
+    out = {}
+    for predictor in PREDICTOR_NAMES:
+        out[predictor] = factory.mktemp(f"{scenario}-{predictor}")
+        run_lockstep(sc, predictor, out[predictor])
+    return out
+
 
 @pytest.fixture(scope="session")
 def paper_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The paper-sim scenario run once with each predictor (MCAP logs on)."""
-    sc = load_scenario("paper-sim")
-    out = {}
-    for predictor in ("proposed", "conventional", "none"):
-        d = tmp_path_factory.mktemp(f"paper-{predictor}")
-        run_lockstep(sc, predictor, d)
-        out[predictor] = d
-    return out
+    """The paper-sim scenario run once with each predictor."""
+    return run_each_predictor(tmp_path_factory, "paper-sim")
 
 
 @pytest.fixture(scope="session")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_each_predictor
 
 from common.arm_model import load_link_params
 from common.environments import make_environment
@@ -39,13 +40,7 @@ def planar_jt_force(q: list[float] | np.ndarray, link: int, p: tuple[float, floa
 
 @pytest.fixture(scope="module")
 def contact_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    sc = load_scenario("paper-contact")
-    out = {}
-    for predictor in ("proposed", "conventional", "none"):
-        d = tmp_path_factory.mktemp(f"contact-{predictor}")
-        run_lockstep(sc, predictor, d)
-        out[predictor] = d
-    return out
+    return run_each_predictor(tmp_path_factory, "paper-contact")
 
 
 @pytest.fixture(scope="module")
