@@ -86,7 +86,7 @@ def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
             "rss_mb": dict(rss or {}), "messages": messages}
 
 
-def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool = False,
+def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool = True,
               rt_priority: int = 0, spin_us: float = 100.0) -> dict[str, Any]:
     """Run the benchmark (``duration`` seconds of real time plus start-up)."""
     overrides = ["link.m2s.delay_ms=0", "link.s2m.delay_ms=0"]
@@ -133,7 +133,7 @@ def print_net_table(r: dict[str, Any]) -> None:
 def cmd_bench_net(args: Any) -> int:
     """``teleop bench net``."""
     result = bench_net(duration=args.duration or 15.0,
-                       lowlatency=getattr(args, "lowlatency", False),
+                       lowlatency=getattr(args, "lowlatency", True),
                        rt_priority=getattr(args, "rt_priority", 0) or 0,
                        spin_us=getattr(args, "spin_us", 100.0))
     text = json.dumps(result, indent=2)

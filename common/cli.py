@@ -178,8 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=int, default=50,
                    help="net: SCHED_FIFO priority for the three programs where permitted "
                         "(default 50, as teleop up; 0: off)")
-    p.add_argument("--lowlatency", action="store_true",
-                   help="net: Zenoh's lowlatency transport in all three programs")
+    p.add_argument("--lowlatency", action=argparse.BooleanOptionalAction, default=True,
+                   help="net: Zenoh's lowlatency transport in all three programs (default on, "
+                        "as teleop up)")
     p.add_argument("--spin-us", type=float, default=100.0,
                    help="net: busy-wait before each deadline (default 100)")
     p.add_argument("--json", action="store_true", help="print JSON instead of the table")

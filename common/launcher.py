@@ -25,6 +25,7 @@ scenario and ``--set`` overrides must be the same in all three.)
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
@@ -107,7 +108,7 @@ class UpOptions:
     duration: float | None = None
     out: Path = Path("logs/up")
     start_delay_s: float = 4.0
-    lowlatency: bool = False
+    lowlatency: bool = True
     rt_priority: int = 0
     spin_us: float = 100.0
     gui: bool = False
@@ -300,7 +301,9 @@ def add_up_arguments(p: Any) -> None:
     p.add_argument("--out", help="run folder (default logs/<time>-<scenario>-<predictor>-rt)")
     p.add_argument("--start-delay", type=float, default=4.0,
                    help="seconds from launch to the common start t0 (default 4)")
-    p.add_argument("--lowlatency", action="store_true", help="Zenoh lowlatency transport")
+    p.add_argument("--lowlatency", action=argparse.BooleanOptionalAction, default=True,
+                   help="Zenoh's lowlatency transport in all three programs (default on: "
+                        "measured p99 one-way delay 0.5 s + 1.8..3.2 ms against 3.6..4.2 ms)")
     p.add_argument("--rt-priority", type=int, default=50, metavar="N",
                    help="SCHED_FIFO priority for all three programs where permitted, "
                         "else the normal scheduler (default 50; 0: off)")
