@@ -24,7 +24,6 @@ from common.params import ControlParams
 class ControlOutput:
     tau: list[float]  # actuator torque tau_m or tau_s
     e: list[float]  # tracking error q - q_d
-    r: list[float]  # sliding variable r_i
 
 
 class AdaptiveImpedanceController:
@@ -58,4 +57,4 @@ class AdaptiveImpedanceController:
         dt = self.dt
         for i in range(3):
             th[i] -= dt * self.gamma[i] * (y1[i] * r[0] + y2[i] * r[1])  # (9)
-        return ControlOutput(tau, list(e), list(r))
+        return ControlOutput(tau, list(e))

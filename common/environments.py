@@ -11,7 +11,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from common.registry import build_from_table
+from common.registry import KindRegistry
 
 
 class Environment(ABC):
@@ -34,17 +34,13 @@ class Environment(ABC):
         return {}
 
 
-ENVIRONMENTS: dict[str, type[Environment]] = {}
-
-
-def register_environment(cls: type[Environment]) -> type[Environment]:
-    ENVIRONMENTS[cls.kind] = cls
-    return cls
+ENVIRONMENTS = KindRegistry("environment", default_kind="free")
+register_environment = ENVIRONMENTS.register
 
 
 def make_environment(table: dict[str, Any]) -> Environment:
-    """Environment from a scenario's ``[environment]`` table (``kind`` selects it)."""
-    return build_from_table(ENVIRONMENTS, table, "environment", "free")
+    """Environment from a scenario's ``[environment]`` table (``kind`` selects the model)."""
+    return ENVIRONMENTS.build(table)
 
 
 @dataclass(frozen=True)

@@ -117,6 +117,8 @@ class TeleopNode:
         self.peer_delay_steps = cfg.nominal_peer_delay_steps
         self.last_n = -1
         self._f_own = self._zero
+        self._peer_seen: PeerSample | None = None  # the sample _peer_f was computed for
+        self._peer_f = self._zero
 
     def begin_tick(self, tau_ext: list[float]) -> Outgoing:
         """Record this tick's generator state and force; return the sample to send."""
@@ -138,7 +140,10 @@ class TeleopNode:
             self.last_n = -1  # reported as "no delay measured yet"
         else:
             r_s = peer.r
-            f_s = [-self.sign * t for t in peer.tau]
+            if peer is not self._peer_seen:  # a new sample: its force term, once
+                self._peer_seen = peer
+                self._peer_f = [-self.sign * t for t in peer.tau]
+            f_s = self._peer_f
             n, sample_k = peer.n, peer.k
             if peer.peer_delay_steps >= 0:
                 self.peer_delay_steps = peer.peer_delay_steps

@@ -13,7 +13,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from common.registry import build_from_table
+from common.registry import KindRegistry
 
 
 class Operator(ABC):
@@ -30,17 +30,13 @@ class Operator(ABC):
         """tau_op at time t [s] (N m per joint)."""
 
 
-OPERATORS: dict[str, type[Operator]] = {}
-
-
-def register_operator(cls: type[Operator]) -> type[Operator]:
-    OPERATORS[cls.kind] = cls
-    return cls
+OPERATORS = KindRegistry("operator", default_kind="sinusoid_window")
+register_operator = OPERATORS.register
 
 
 def make_operator(table: dict[str, Any]) -> Operator:
     """Operator from a scenario's ``[operator]`` table (``kind`` selects the model)."""
-    return build_from_table(OPERATORS, table, "operator", "sinusoid_window")
+    return OPERATORS.build(table)
 
 
 @dataclass(frozen=True)

@@ -18,12 +18,28 @@ def config_from_dict(cls: type, table: dict[str, Any], where: str) -> Any:
         raise ValueError(f"{where}: {exc}") from None
 
 
-def build_from_table(registry: dict[str, type], table: dict[str, Any], section: str,
-                     default_kind: str) -> Any:
-    """Instantiate ``registry[table['kind']]`` with its config built from the table."""
-    table = dict(table)
-    kind = table.pop("kind", default_kind)
-    if kind not in registry:
-        raise ValueError(f"[{section}] kind {kind!r} unknown; choose one of {sorted(registry)}")
-    cls = registry[kind]
-    return cls(config_from_dict(cls.config_cls, table, f"[{section}] kind={kind}"))
+class KindRegistry(dict[str, type]):
+    """Classes selectable by their ``kind`` in one scenario table (``[operator]``, ...).
+
+    Each class has ``kind`` and ``config_cls`` (a dataclass) and takes its config in
+    ``__init__``; ``register`` is the class decorator, ``build`` makes one from a table.
+    """
+
+    def __init__(self, section: str, default_kind: str) -> None:
+        super().__init__()
+        self.section = section
+        self.default_kind = default_kind
+
+    def register(self, cls: type) -> type:
+        self[cls.kind] = cls
+        return cls
+
+    def build(self, table: dict[str, Any]) -> Any:
+        """Instantiate the class named by ``table['kind']`` with the rest as its config."""
+        table = dict(table)
+        kind = table.pop("kind", self.default_kind)
+        if kind not in self:
+            raise ValueError(f"[{self.section}] kind {kind!r} unknown; "
+                             f"choose one of {sorted(self)}")
+        cls = self[kind]
+        return cls(config_from_dict(cls.config_cls, table, f"[{self.section}] kind={kind}"))

@@ -64,7 +64,7 @@ from common.contact_log import ContactLog
 from common.foxglove_log import PoseLogger
 from common.mcap_log import McapLog
 from common.node import PeerSample, TeleopNode
-from common.rt_loop import RateLoop, freeze_gc, set_timer_slack, try_realtime
+from common.rt_loop import LatenessStats, RateLoop, freeze_gc, set_timer_slack, try_realtime
 from common.scenario import load_scenario
 from common.topics import NodeLogger
 from common.wire import StateMsg, WireError, decode, encode
@@ -453,6 +453,9 @@ class RtNode:
             _say(role, try_realtime(o.rt_priority))
         freeze_gc()
         loop = RateLoop(period_ns=dt_ns, spin_ns=int(o.spin_us * 1e3))
+        # every tick's lateness, catch-up ticks included: what /loop/timing logs and the
+        # review reports (the RateLoop's own stats see only the ticks it returns)
+        ticks = LatenessStats(capacity=min(n_ticks, 600_000))
         mono_t0 = time.monotonic_ns() + (t0_ns - time.time_ns())
         loop.start(mono_t0)
         _say(role, f"running {self.duration:g} s at {1 / dt:.0f} Hz")
@@ -461,7 +464,9 @@ class RtNode:
             k_wall = min(loop.wait(), n_ticks - 1)
             while k <= k_wall:
                 t_ns = time.time_ns()
-                lateness_us = (time.monotonic_ns() - loop.deadline_ns(k)) / 1e3
+                lateness_ns = time.monotonic_ns() - loop.deadline_ns(k)
+                ticks.record(lateness_ns)
+                lateness_us = lateness_ns / 1e3
                 catchup = k < k_wall
                 t = k * dt
                 q, qd = arm.state()
@@ -489,7 +494,7 @@ class RtNode:
                                               "accepted": False, "reason": e.reason})
                         continue
                     ok = filt.offer(m, t_recv)
-                    delay = (t_recv - m.t_ns + offset) * 1e-9
+                    delay = filt.last_delay_ns * 1e-9
                     write(ch_rx, t_recv, {"t": t, "seq": m.seq, "k": m.k, "t_send_ns": m.t_ns,
                                           "t_recv_ns": t_recv, "delay_s": delay,
                                           "accepted": ok, "reason": filt.last_reason})
@@ -531,7 +536,6 @@ class RtNode:
                     self.counters["catchup_ticks"] += 1
                 if lateness_us > win_late_max:
                     win_late_max = lateness_us
-                self.counters["sent"] += 1
                 k += 1
                 if k % status_every == 0 and not o.quiet:
                     print("STATUS " + json.dumps({
@@ -540,7 +544,10 @@ class RtNode:
                         "missed": self.counters["catchup_ticks"], "rx": filt.accepted,
                         "rejected": filt.rejected, "peer_lost": peer_lost}), flush=True)
                     win_late_max = 0.0
-        stats = loop.stats.summary()
+        stats = ticks.summary()
+        catchups = self.counters["catchup_ticks"]
+        stats.update(missed=catchups, missed_frac=catchups / max(1, ticks.count))
+        self.counters["sent"] = k
         return {
             "ticks": k, "n_ticks": n_ticks, "stopped_by": self.stop.signal or "duration",
             "loop": stats, "rx": {"received": filt.received, "accepted": filt.accepted,

@@ -221,6 +221,7 @@ class RxFilter:
         self.received = 0  # every message offered, accepted or not
         self.accepted = 0
         self.last_reason = ""  # why the last offered message was rejected ("" if accepted)
+        self.last_delay_ns = 0  # one-way delay of the last offered decodable message
         self._recent: deque[int] = deque(maxlen=self._dup_window)
         self._recent_set: set[int] = set()
 
@@ -263,6 +264,7 @@ class RxFilter:
         """Offer a decoded message received at ``t_recv_ns``; return True if it is the newest."""
         self.received += 1
         delay = t_recv_ns - msg.t_ns + self.offset_ns
+        self.last_delay_ns = delay
         if delay < -self.negative_tolerance_ns:
             return self._reject("negative_delay")
         if delay > self.max_delay_ns:
