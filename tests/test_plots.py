@@ -143,15 +143,18 @@ def test_bench_logging_reports_its_own_runs(tmp_path: Path) -> None:
 
 
 def test_runs_with_the_old_loop_topic_name_are_still_read() -> None:
-    from common.review.network import loop_messages
-    from common.review.run_data import SideData
+    import numpy as np
 
-    msgs = [(1000 * k, {"t": k * 1e-3, "k": k, "lateness_us": 10.0 + k, "missed": False})
-            for k in range(5)]
+    from common.review.network import loop_table
+    from common.review.run_data import LOOP_TABLE, SideData, tables_of
+
+    assert tables_of("master")["/loop/timing"] == LOOP_TABLE  # decoded like the new name
+    table = {"t": np.arange(5) * 1e-3, "k": np.arange(5), "lateness_us": 10.0 + np.arange(5),
+             "missed": np.zeros(5, bool)}
     old = SideData.__new__(SideData)
-    old.extra_topics = {"/loop/timing": msgs}
+    old.tables = {"/loop/timing": table}
     new = SideData.__new__(SideData)
-    new.extra_topics = {"/slave/loop": msgs[:2]}
-    assert loop_messages(old, "master") == msgs
-    assert loop_messages(new, "slave") == msgs[:2]
-    assert loop_messages(new, "master") == []
+    new.tables = {"/slave/loop": table}
+    assert loop_table(old, "master") is table
+    assert loop_table(new, "slave") is table
+    assert loop_table(new, "master") is None

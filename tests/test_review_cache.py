@@ -63,6 +63,59 @@ def test_chunk_reader_matches_the_mcap_library(short_runs: dict[str, Path],
         assert contents.recovered_messages == sum(len(m) for m in expected.values())
 
 
+def test_tables_hold_what_the_library_decodes(tmp_path: Path) -> None:
+    """Topics read as columns give, per field, the values of the library's own messages:
+    nulls as NaN or INT_NONE, ragged lists flat with their lengths, rows in log-time
+    order even when the file's are not (stable for equal times), and every other topic
+    unchanged; on the direct chunk path and on the stream path of a cut file alike."""
+    path = tmp_path / "t.mcap"
+    rng = np.random.default_rng(3)
+    times = rng.permutation(600) * 1000  # out of order across and inside chunks
+    times[10] = times[11]  # two messages with one log time
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD, chunk_size=3000)
+        w.start()
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        cid = w.register_channel("/rx", "json", sid)
+        other = w.register_channel("/other", "json", sid)
+        for i, t in enumerate(times):
+            msg = {"t": None if i % 7 == 0 else i * 1e-3, "seq": None if i % 11 == 0 else i,
+                   "q": [i, -i], "ok": i % 3 == 0, "why": ["stale", "ok"][i % 2],
+                   "r": list(range(i % 3))}
+            w.add_message(cid, int(t), orjson.dumps(msg), int(t))
+            if i % 50 == 0:
+                w.add_message(other, int(t), orjson.dumps({"i": i}), int(t))
+        w.finish()
+    spec = {"t": "f", "seq": "i", "q": "v", "ok": "?", "why": "s", "r": "r"}
+    expected = _library_messages(path)
+    rows = [m for _, m in expected["/rx"]]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:path.stat().st_size // 2])
+    for source in (path, cut):
+        contents = read_mcap(source, tables={"/rx": spec})
+        table = contents.tables["/rx"]
+        as_dicts = read_mcap(source)  # the same file through the message-dict path
+        if source == path:
+            assert as_dicts.topics["/rx"] == expected["/rx"]
+            assert contents.topics["/other"] == expected["/other"]
+        else:
+            assert not contents.complete and 0 < table["log_time"].size < len(rows)
+        assert "/rx" not in contents.topics
+        assert table["log_time"].tolist() == [t for t, _ in as_dicts.topics["/rx"]]
+        want = [m for _, m in as_dicts.topics["/rx"]]
+        n = len(want)
+        t_want = np.array([np.nan if m["t"] is None else m["t"] for m in want])
+        assert np.array_equal(table["t"], t_want, equal_nan=True)
+        assert table["seq"].tolist() == [mcap_read.INT_NONE if m["seq"] is None else m["seq"]
+                                         for m in want]
+        assert table["q"].shape == (n, 2)
+        assert table["q"].tolist() == [[float(x) for x in m["q"]] for m in want]
+        assert table["ok"].tolist() == [m["ok"] for m in want]
+        assert table["why"].tolist() == [m["why"] for m in want]
+        assert table["r#"].tolist() == [len(m["r"]) for m in want]
+        assert table["r"].tolist() == [float(x) for m in want for x in m["r"]]
+
+
 def test_other_layouts_fall_back_to_the_library(tmp_path: Path) -> None:
     """An uncompressed file written by the mcap library reads the same; a chunk whose
     CRC does not match is not trusted by the direct path."""
@@ -94,6 +147,12 @@ def _series_equal(a, b) -> None:
         assert np.array_equal(a.series[key], b.series[key]), key
     assert a.metadata == b.metadata and a.note == b.note
     assert a.extra_topics == b.extra_topics
+    assert set(a.tables) == set(b.tables)
+    for topic, table in a.tables.items():
+        assert set(table) == set(b.tables[topic]), topic
+        for name, arr in table.items():
+            assert arr.dtype == b.tables[topic][name].dtype, (topic, name)
+            assert np.array_equal(arr, b.tables[topic][name]), (topic, name)
 
 
 def test_cache_is_written_used_and_identical(tmp_path: Path,

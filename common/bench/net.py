@@ -55,7 +55,7 @@ from common.logs.mcap_read import read_mcap
 from common.net.zenoh_io import free_port
 from common.realtime.launcher import UpOptions, run_up
 from common.realtime.rate_loop import cpu_times, steal_time_fraction
-from common.review.network import loop_messages, loop_summary, rx_summary
+from common.review.network import empty_rx, loop_summary, loop_table, rx_summary
 from common.review.run_data import load_run
 
 LOOP_KEYS = ("lateness_p50_us", "lateness_p99_us", "lateness_p999_us", "lateness_max_us",
@@ -79,13 +79,14 @@ def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
     delays: dict[str, np.ndarray] = {}
     messages: dict[str, Any] = {}
     for role, side in sides.items():
-        timing = [m for _, m in loop_messages(side, role)]
-        summ = loop_summary(timing)
+        timing = loop_table(side, role)
+        summ = loop_summary(timing if timing is not None else {"lateness_us": np.zeros(0),
+                                                               "missed": np.zeros(0, bool)})
         loop[role] = {k: summ[k] for k in LOOP_KEYS} | {"missed_ticks": summ["missed_ticks"]}
-        rx = [m for _, m in side.extra_topics.get(f"/{role}/rx", [])]
+        rx = side.tables.get(f"/{role}/rx") or empty_rx()
         d = "m2s" if role == "slave" else "s2m"
-        delays[d] = np.array([m["delay_s"] * 1e6 for m in rx
-                              if m["accepted"] and m["delay_s"] is not None])
+        us = rx["delay_s"][rx["accepted"]] * 1e6
+        delays[d] = us[np.isfinite(us)]
         peer = sides["slave" if role == "master" else "master"]
         messages[role] = rx_summary(rx, len(peer.t))
     relay_msgs = read_mcap(out / "relay.mcap").topics
@@ -113,9 +114,11 @@ def transport_stages(sides: dict[str, Any], relay_msgs: dict[str, list]) -> dict
                     for _, m in relay_msgs.get(f"/link/{d}", [])
                     if m["seq"] is not None and m["actual_release_ns"]}
         t0_ns = int(side.metadata.get("t0_ns", 0) or 0)
-        rows = [(m["t_send_ns"], *released[m["seq"]], m["t_recv_ns"], m["t"])
-                for _, m in side.extra_topics.get(f"/{role}/rx", [])
-                if m["accepted"] and m["seq"] in released]
+        rx = side.tables.get(f"/{role}/rx") or empty_rx()
+        rows = [(t_send, *released[seq], t_recv, t) for seq, t_send, t_recv, t, ok
+                in zip(rx["seq"].tolist(), rx["t_send_ns"].tolist(), rx["t_recv_ns"].tolist(),
+                       rx["t"].tolist(), rx["accepted"].tolist(), strict=True)
+                if ok and seq in released]
         if not rows:
             continue
         a = np.array(rows, dtype=np.float64)
@@ -123,7 +126,9 @@ def transport_stages(sides: dict[str, Any], relay_msgs: dict[str, list]) -> dict
         parts["relay"].append((a[:, 2] - a[:, 1]) / 1e3)
         parts["hop2"].append((a[:, 3] - a[:, 2]) / 1e3)
         if t0_ns:  # the tick that read it started at t0 + k dt + its lateness
-            late = {m["k"]: m["lateness_us"] for _, m in loop_messages(side, role)}
+            timing = loop_table(side, role)
+            late = (dict(zip(timing["k"].tolist(), timing["lateness_us"].tolist(), strict=True))
+                    if timing is not None else {})
             k = np.round(a[:, 4] * 1e3).astype(np.int64)
             late_us = np.array([late.get(int(i), 0.0) for i in k])
             parts["drain"].append((t0_ns + np.round(a[:, 4] * 1e9) - a[:, 3]) / 1e3 + late_us)

@@ -10,6 +10,10 @@ jsonschema of each topic and the file's metadata records.
   CRC checked: the record reading costs a fraction of the library's, which builds an
   object per record; the JSON decoding is the same). Any other layout is read with the
   library's indexed reader.
+- ``tables`` names topics to decode into columns (:data:`TableSpec`: field -> kind)
+  instead of message dicts: each chunk's messages become numpy arrays as soon as they
+  are parsed, so a long run's high-rate topics (a message per tick) cost their arrays,
+  not a Python object per value; ``skip`` names topics not decoded at all.
 - A file without a valid footer (the writer was killed, the disk filled, the copy
   was cut) is streamed record by record from the start with ``mcap.stream_reader``
   until the first incomplete or corrupt record. Every message of every chunk that is
@@ -31,13 +35,23 @@ from operator import itemgetter
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 import orjson
 from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-__all__ = ["McapContents", "McapReadError", "read_mcap"]
+__all__ = ["INT_NONE", "McapContents", "McapReadError", "TableSpec", "read_mcap"]
+
+#: field -> kind of a topic decoded into columns: ``"f"`` float (null -> NaN), ``"v"``
+#: float vector of one length (rows x length; a scalar is a vector of length 1), ``"i"``
+#: int64 (null, or out of range -> :data:`INT_NONE`), ``"?"`` bool, ``"s"`` str,
+#: ``"r"`` ragged list of numbers: its values concatenated as float64 in ``field``, and
+#: the length of each message's list in ``field + "#"``. Every table also has
+#: ``"log_time"`` (int64 ns).
+TableSpec = dict[str, str]
+INT_NONE = np.iinfo(np.int64).min
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_CHUNK = 0x06
@@ -60,7 +74,10 @@ class McapContents:
     Attributes:
         path: the file read.
         topics: topic -> [(log_time_ns, message dict)] in log-time order (every
-            channel of the file appears, possibly with an empty list).
+            channel of the file appears, possibly with an empty list, except those
+            read into ``tables`` or skipped).
+        tables: topic -> field -> numpy array, rows in log-time order, for the topics
+            the caller asked to read as columns.
         schemas: topic -> (schema name, jsonschema dict); ``("", {})`` if none.
         metadata: metadata record name -> key/value strings.
         complete: True if the file has a valid footer and summary (closed properly).
@@ -71,6 +88,7 @@ class McapContents:
 
     path: Path
     topics: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict)
+    tables: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     schemas: dict[str, tuple[str, dict[str, Any]]] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     complete: bool = False
@@ -105,11 +123,15 @@ class _StrictStream:
 class _Builder:
     """Accumulates channels, schemas and decoded messages of one file."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, tables: dict[str, TableSpec] | None = None,
+                 skip: frozenset[str] = frozenset()) -> None:
         self.path = path
         self.contents = McapContents(path=path)
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, tuple[str, list[tuple[int, dict[str, Any]]]]] = {}
+        self._specs = dict(tables or {})
+        self._skip = skip
+        self._parts: dict[str, list[dict[str, np.ndarray]]] = {}  # table topic -> chunks
         self.count = 0
 
     def add_schema(self, schema: Schema) -> None:
@@ -141,7 +163,13 @@ class _Builder:
                     ) from exc
         c = self.contents
         c.schemas.setdefault(channel.topic, (name, sdict))
-        msgs = c.topics.setdefault(channel.topic, [])
+        if channel.topic in self._skip:
+            msgs: list[tuple[int, dict[str, Any]]] = []  # read, counted, not kept
+        elif channel.topic in self._specs:
+            msgs = []  # a staging list: its batches become columns (_flush_table)
+            self._parts.setdefault(channel.topic, [])
+        else:
+            msgs = c.topics.setdefault(channel.topic, [])
         self._channels[channel.id] = (channel.topic, msgs)
 
     def add_messages(self, messages: list[Message]) -> None:
@@ -150,6 +178,8 @@ class _Builder:
         for m in messages:
             entry = chans.get(m.channel_id)
             if entry is None:
+                continue
+            if entry[0] in self._skip:
                 continue
             try:
                 entry[1].append((m.log_time, loads(m.data)))
@@ -160,11 +190,15 @@ class _Builder:
                     "common.logs.mcap_log."
                 ) from exc
         self.count += len(messages)
+        self._flush_tables()
 
     def add_raw(self, channel_id: int, times: list[int], datas: list[bytes]) -> None:
         """Decode one channel's messages (log times and JSON payloads) in one pass."""
         entry = self._channels.get(channel_id)
         if entry is None:
+            return
+        if entry[0] in self._skip:
+            self.count += len(times)
             return
         try:
             entry[1].extend(zip(times, map(orjson.loads, datas), strict=True))
@@ -174,6 +208,22 @@ class _Builder:
                                for t, d in zip(times, datas, strict=True)])  # names the bad one
             return
         self.count += len(times)
+        self._flush_tables()
+
+    def _flush_tables(self) -> None:
+        """Turn the staged messages of every table topic into one part of columns."""
+        for topic, msgs in self._channels.values():
+            if msgs and topic in self._parts:
+                self._parts[topic].append(_columns(self.path, topic, msgs, self._specs[topic]))
+                msgs.clear()
+
+    def reset_messages(self) -> None:
+        """Forget every message read so far (the caller reads them again another way)."""
+        for _topic, msgs in self._channels.values():
+            msgs.clear()
+        for parts in self._parts.values():
+            parts.clear()
+        self.count = 0
 
     def add_metadata(self, md: Metadata) -> None:
         self.contents.metadata[md.name] = dict(md.metadata)
@@ -182,8 +232,80 @@ class _Builder:
         key = itemgetter(0)
         for msgs in self.contents.topics.values():
             msgs.sort(key=key)
+        for topic, parts in self._parts.items():
+            self.contents.tables[topic] = _concat(parts, self._specs[topic])
         self.contents.recovered_messages = self.count
         return self.contents
+
+
+def _column(values: list[Any], kind: str) -> np.ndarray:
+    if kind == "f":
+        return np.array(values, dtype=np.float64)
+    if kind == "v":
+        arr = np.array(values, dtype=np.float64)
+        return arr.reshape(len(values), -1) if arr.ndim == 1 else arr
+    if kind == "i":
+        try:
+            return np.array(values, dtype=np.int64)
+        except (TypeError, ValueError, OverflowError):  # a null, or beyond int64
+            return np.array([v if isinstance(v, int) and -2**63 < v < 2**63 else INT_NONE
+                             for v in values], dtype=np.int64)
+    if kind == "?":
+        return np.array(values, dtype=bool)
+    if kind == "s":
+        return np.array(["" if v is None else str(v) for v in values], dtype=np.str_)
+    raise ValueError(f"unknown column kind {kind!r}")
+
+
+def _columns(path: Path, topic: str, msgs: list[tuple[int, dict[str, Any]]],
+             spec: TableSpec) -> dict[str, np.ndarray]:
+    """One batch of a table topic's messages as columns (see :data:`TableSpec`)."""
+    out = {"log_time": np.fromiter((t for t, _ in msgs), np.int64, len(msgs))}
+    for name, kind in spec.items():
+        values = [m.get(name) for _, m in msgs]
+        try:
+            if kind == "r":
+                lengths = [len(v) if isinstance(v, list) else 0 for v in values]
+                flat = [x for v in values if isinstance(v, list) for x in v]
+                out[name] = np.array(flat, dtype=np.float64)
+                out[name + "#"] = np.array(lengths, dtype=np.int64)
+            else:
+                out[name] = _column(values, kind)
+        except (TypeError, ValueError) as exc:
+            raise McapReadError(
+                f"{path}: field {name!r} of {topic!r} does not hold the {kind!r} values its "
+                f"readers expect ({exc}); the file was not written by this testbed's "
+                "programs, or by another version of them.") from exc
+    return out
+
+
+def _concat(parts: list[dict[str, np.ndarray]], spec: TableSpec) -> dict[str, np.ndarray]:
+    """A table's parts joined and put in log-time order (stable: equal times keep
+    their file order)."""
+    if not parts:
+        empty = {"f": np.float64, "v": np.float64, "i": np.int64, "?": bool, "s": np.str_,
+                 "r": np.float64}
+        out = {"log_time": np.zeros(0, np.int64)}
+        for name, kind in spec.items():
+            out[name] = np.zeros((0, 1) if kind == "v" else 0, empty[kind])
+            if kind == "r":
+                out[name + "#"] = np.zeros(0, np.int64)
+        return out
+    table = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+    t = table["log_time"]
+    if t.size > 1 and bool(np.any(t[1:] < t[:-1])):
+        order = np.argsort(t, kind="stable")
+        for name, kind in spec.items():
+            if kind == "r":
+                lengths = table[name + "#"]
+                starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+                idx = [np.arange(starts[i], starts[i] + lengths[i]) for i in order]
+                table[name] = table[name][np.concatenate(idx)] if idx else table[name]
+                table[name + "#"] = lengths[order]
+            else:
+                table[name] = table[name][order]
+        table["log_time"] = t[order]
+    return table
 
 
 def _check_path(path: Path) -> int:
@@ -225,12 +347,23 @@ def _read_chunks(f: IO[bytes], chunk_indexes: list[Any], known: set[int],
     mismatch, fewer or more messages than the statistics count): the caller then uses
     the library's reader.
     """
+    if not _scan_chunks(f, chunk_indexes, known, expected, b):
+        b.reset_messages()
+        return False
+    return True
+
+
+def _scan_chunks(f: IO[bytes], chunk_indexes: list[Any], known: set[int],
+                 expected: int | None, b: _Builder) -> bool:
+    """:func:`_read_chunks`' work: each chunk's messages are decoded into ``b`` as soon
+    as the chunk is read (a long log is never held raw); False at the first problem."""
     import zstandard
 
     unpack_rec, unpack_msg = _REC.unpack_from, _MSG_HEAD.unpack_from
-    per_channel: dict[int, tuple[list[int], list[bytes]]] = {}
     dctx = zstandard.ZstdDecompressor()
+    total = 0
     for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
+        per_channel: dict[int, tuple[list[int], list[bytes]]] = {}
         if ci.compression not in ("zstd", ""):
             return False
         f.seek(ci.chunk_start_offset)
@@ -276,14 +409,15 @@ def _read_chunks(f: IO[bytes], chunk_indexes: list[Any], known: set[int],
                 lists[0].append(log_time)
                 lists[1].append(data[pos + 31:nxt])
             pos = nxt
-    if expected is not None and sum(len(t) for t, _ in per_channel.values()) != expected:
-        return False  # messages outside the chunks: let the library find them
-    for cid, (times, datas) in per_channel.items():
-        b.add_raw(cid, times, datas)
-    return True
+        for cid, (times, datas) in per_channel.items():
+            b.add_raw(cid, times, datas)
+            total += len(times)
+    return expected is None or total == expected  # else messages outside the chunks:
+    # let the library find them
 
 
-def _read_complete(path: Path) -> McapContents | None:
+def _read_complete(path: Path, tables: dict[str, TableSpec] | None,
+                   skip: frozenset[str]) -> McapContents | None:
     """Indexed read; None if the file has no valid footer/summary or is damaged."""
     with open(path, "rb") as f:
         f.seek(-len(MAGIC), os.SEEK_END)
@@ -296,7 +430,7 @@ def _read_complete(path: Path) -> McapContents | None:
             summary = reader.get_summary()
         except (McapError, EndOfFile, ValueError, OSError, KeyError, IndexError):
             return None
-        b = _Builder(path)
+        b = _Builder(path, tables, skip)
         b.contents.profile, b.contents.library = header.profile, header.library
         if summary is not None:
             for s in summary.schemas.values():
@@ -326,17 +460,19 @@ def _read_complete(path: Path) -> McapContents | None:
             return None
     c = b.done()
     c.complete = True
+    n_topics = len({topic for topic, _ in b._channels.values()})
     n_chunks = len(summary.chunk_indexes) if summary is not None else 0
     c.note = (
-        f"complete file: {c.recovered_messages} messages on {len(c.topics)} topics "
+        f"complete file: {c.recovered_messages} messages on {n_topics} topics "
         f"in {n_chunks} chunks"
     )
     return c
 
 
-def _read_stream(path: Path, size: int) -> McapContents:
+def _read_stream(path: Path, size: int, tables: dict[str, TableSpec] | None,
+                 skip: frozenset[str]) -> McapContents:
     """Stream records from the start, keeping everything up to the first broken record."""
-    b = _Builder(path)
+    b = _Builder(path, tables, skip)
     chunks = 0
     problem = ""
     saw_footer = False
@@ -428,8 +564,12 @@ def _read_stream(path: Path, size: int) -> McapContents:
     return c
 
 
-def read_mcap(path: str | os.PathLike[str]) -> McapContents:
+def read_mcap(path: str | os.PathLike[str], tables: dict[str, TableSpec] | None = None,
+              skip: frozenset[str] | set[str] = frozenset()) -> McapContents:
     """Read an MCAP log of JSON messages; recover what is complete from a cut file.
+
+    ``tables``: topics to read as columns (:data:`TableSpec`), into
+    :attr:`McapContents.tables`; ``skip``: topics not to decode.
 
     Raises:
         McapReadError: the file is missing, empty, not MCAP, or has a channel that is
@@ -437,7 +577,8 @@ def read_mcap(path: str | os.PathLike[str]) -> McapContents:
     """
     p = Path(path)
     size = _check_path(p)
-    contents = _read_complete(p)
+    skip = frozenset(skip)
+    contents = _read_complete(p, tables, skip)
     if contents is None:
-        contents = _read_stream(p, size)
+        contents = _read_stream(p, size, tables, skip)
     return contents

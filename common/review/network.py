@@ -4,7 +4,8 @@ Runs written by the real-time programs (:mod:`common.realtime.runner`) carry, be
 topics, ``/<role>/loop`` (one message per tick: ``lateness_us``, ``missed``; runs from
 before the per-role topic name have ``/loop/timing``, read the same way) and
 ``/<role>/rx`` (one message per arrival: ``seq``, ``t_send_ns``, ``t_recv_ns``,
-``delay_s``, ``accepted``, ``reason``). From them the review adds:
+``delay_s``, ``accepted``, ``reason``), both read as columns
+(:func:`common.review.run_data.tables_of`). From them the review adds:
 
 * ``delay_m2s``, ``delay_s2m``: ``{"p50", "p99", "max", "mean", "n"}`` in seconds, the
   one-way delay measured by the receiver of that direction (accepted messages);
@@ -31,9 +32,15 @@ PEER = {"master": "slave", "slave": "master"}
 DIRECTION_INTO = {"slave": "m2s", "master": "s2m"}  # the direction a role receives
 
 
-def _in_window(msgs: list[tuple[int, dict]], window: tuple[float, float]) -> list[dict]:
+def in_window(table: dict[str, np.ndarray], window: tuple[float, float]) -> dict[str, np.ndarray]:
+    """The rows of a table topic (:data:`~common.review.run_data.RX_TABLE`, ...) whose
+    message time ``t`` lies in ``window`` (ragged columns are not cut)."""
     lo, hi = window
-    return [m for _, m in msgs if lo - 1e-9 <= m.get("t", 0.0) <= hi + 1e-9]
+    t = table["t"]
+    keep = (t >= lo - 1e-9) & (t <= hi + 1e-9)
+    if keep.all():
+        return table
+    return {k: v[keep] for k, v in table.items() if len(v) == len(t)}
 
 
 def _pcts(x: np.ndarray, scale: float = 1.0) -> dict[str, float]:
@@ -45,19 +52,19 @@ def _pcts(x: np.ndarray, scale: float = 1.0) -> dict[str, float]:
             "max": float(x.max()) * scale, "mean": float(x.mean()) * scale, "n": int(x.size)}
 
 
-def loop_messages(side: SideData, role: str) -> list[tuple[int, dict]]:
-    """(log time, message) of a program's loop-timing topic: ``/<role>/loop``, or the
-    ``/loop/timing`` of runs written before the per-role name."""
+def loop_table(side: SideData, role: str) -> dict[str, np.ndarray] | None:
+    """Columns (``t``, ``k``, ``lateness_us``, ``missed``) of a program's loop-timing
+    topic: ``/<role>/loop``, or the ``/loop/timing`` of runs written before the
+    per-role name; None if the log has neither."""
     from common.logs.topics import LEGACY_LOOP_TOPIC, loop_topic
 
-    return side.extra_topics.get(loop_topic(role)) or side.extra_topics.get(
-        LEGACY_LOOP_TOPIC, [])
+    return side.tables.get(loop_topic(role)) or side.tables.get(LEGACY_LOOP_TOPIC)
 
 
-def loop_summary(timing: list[dict]) -> dict[str, float | int]:
-    """Lateness percentiles and missed ticks of one program's ``/<role>/loop`` messages."""
-    late = np.array([m["lateness_us"] for m in timing], dtype=float)
-    missed = int(sum(1 for m in timing if m.get("missed")))
+def loop_summary(timing: dict[str, np.ndarray]) -> dict[str, float | int]:
+    """Lateness percentiles and missed ticks of one program's loop-timing columns."""
+    late = np.asarray(timing["lateness_us"], dtype=float)
+    missed = int(np.count_nonzero(timing["missed"]))
     if late.size:
         p50, p99, p999 = np.percentile(late, [50, 99, 99.9])
         mx = float(late.max())
@@ -68,21 +75,28 @@ def loop_summary(timing: list[dict]) -> dict[str, float | int]:
             "missed_ticks": missed, "missed_frac": missed / late.size if late.size else 0.0}
 
 
-def rx_summary(rx: list[dict], peer_sent: int) -> dict[str, Any]:
-    """Counts of one receiver's ``/<role>/rx`` messages."""
-    rejected: dict[str, int] = {}
-    seqs = set()  # seqs that arrived intact (accepted, or late/duplicate copies)
-    newest = -1
-    for m in rx:
-        if m["accepted"]:
-            newest = max(newest, m["seq"])
-        else:
-            rejected[m["reason"]] = rejected.get(m["reason"], 0) + 1
-        if m["accepted"] or m["reason"] in ("stale", "duplicate"):
-            seqs.add(m["seq"])
-    arrived = sum(1 for q in seqs if 0 <= q <= newest)
-    return {"sent": peer_sent, "received": len(rx), "rejected": sum(rejected.values()),
+def rx_summary(rx: dict[str, np.ndarray], peer_sent: int) -> dict[str, Any]:
+    """Counts of one receiver's ``/<role>/rx`` columns."""
+    accepted, seq, reason = rx["accepted"], rx["seq"], rx["reason"]
+    names, counts = np.unique(reason[~accepted], return_counts=True)
+    rejected = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
+    newest = int(seq[accepted].max()) if accepted.any() else -1
+    # seqs that arrived intact (accepted, or late/duplicate copies), each once (sorted
+    # and compared with the neighbour: np.unique costs 40x more on 600k integers)
+    intact = np.sort(seq[accepted | (reason == "stale") | (reason == "duplicate")])
+    intact = intact[np.concatenate([[True], intact[1:] != intact[:-1]])] if intact.size else intact
+    arrived = int(np.count_nonzero((intact >= 0) & (intact <= newest)))
+    return {"sent": peer_sent, "received": int(seq.size), "rejected": sum(rejected.values()),
             "rejected_by": rejected, "lost": newest + 1 - arrived}
+
+
+def empty_rx() -> dict[str, np.ndarray]:
+    """An ``/<role>/rx`` table with no rows (a receiver that logged nothing)."""
+    from common.review.run_data import RX_TABLE
+
+    kinds = {"f": float, "i": np.int64, "?": bool, "s": np.str_}
+    return {"log_time": np.zeros(0, np.int64),
+            **{name: np.zeros(0, kinds[kind]) for name, kind in RX_TABLE.items()}}
 
 
 def _sent(side: SideData, window: tuple[float, float]) -> int:
@@ -93,19 +107,20 @@ def _sent(side: SideData, window: tuple[float, float]) -> int:
 def network_metrics(run: RunData, window: tuple[float, float]) -> dict[str, Any]:
     """The metric groups of the module docstring (empty for lock-step runs)."""
     sides = {"master": run.master, "slave": run.slave_raw}
-    if not any(f"/{r}/rx" in s.extra_topics for r, s in sides.items()):
+    if not any(f"/{r}/rx" in s.tables for r, s in sides.items()):
         return {}
     out: dict[str, Any] = {}
     loop: dict[str, Any] = {}
     messages: dict[str, Any] = {}
     for role, side in sides.items():
-        rx = _in_window(side.extra_topics.get(f"/{role}/rx", []), window)
-        delays = np.array([m["delay_s"] for m in rx if m["accepted"]
-                           and m["delay_s"] is not None], dtype=float)
-        out[f"delay_{DIRECTION_INTO[role]}"] = _pcts(delays)
-        timing = _in_window(loop_messages(side, role), window)
-        if timing:
-            loop[role] = loop_summary(timing)
+        rx = in_window(side.tables.get(f"/{role}/rx") or empty_rx(), window)
+        delays = rx["delay_s"][rx["accepted"]]
+        out[f"delay_{DIRECTION_INTO[role]}"] = _pcts(delays[np.isfinite(delays)])
+        timing = loop_table(side, role)
+        if timing is not None:
+            timing = in_window(timing, window)
+            if timing["t"].size:
+                loop[role] = loop_summary(timing)
         msgs = rx_summary(rx, _sent(sides[PEER[role]], window))
         messages[role] = msgs
     out["loop"] = loop

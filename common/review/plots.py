@@ -104,6 +104,15 @@ def extra_series(run: RunData, topic: str, field: str) -> tuple[np.ndarray, np.n
     time base (first message at the run's start).
     """
     for side in (run.master, run.slave_raw):
+        table = side.tables.get(topic)
+        if table is not None and field in table and table[field].ndim == 1 and table["t"].size:
+            keep = table["accepted"] if "accepted" in table else np.ones(table["t"].size, bool)
+            v = table[field][keep].astype(float)
+            t = table["t"][keep]
+            finite = np.isfinite(v)
+            if finite.any():
+                return t[finite], v[finite]
+            continue
         msgs = side.extra_topics.get(topic)
         if not msgs:
             continue
@@ -134,7 +143,7 @@ def _network_figure(run: RunData, window: tuple[float, float] | None,
     for side, role in ((run.master, "master"), (run.slave_raw, "slave")):
         # /<role>/loop, or /loop/timing in runs written before the per-role name
         topic = next((name for name in (loop_topic(role), LEGACY_LOOP_TOPIC)
-                      if side.extra_topics.get(name)), None)
+                      if name in side.tables or side.extra_topics.get(name)), None)
         if topic is not None:
             one = RunData(run.path, side, side, {}, [])
             got = extra_series(one, topic, "lateness_us")

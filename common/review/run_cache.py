@@ -20,13 +20,15 @@ source of truth:
 File layout: 8-byte magic, then one zstd frame (level 1: the other topics' JSON
 shrinks several-fold, decompression costs milliseconds) holding a u64 header length,
 the header (JSON: key, arrays with dtype/shape/offset, metadata, note, the other
-topics' messages) and the raw bytes of the arrays.
+topics' messages) and the raw bytes of the arrays: the node series, and the columns
+of the topics read as tables (named ``<topic>\0<field>``).
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 import os
 import struct
 from pathlib import Path
@@ -37,16 +39,16 @@ import orjson
 import zstandard
 
 #: Bump when the layout or what load_side decodes changes: older caches are ignored.
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 _MAGIC = b"TLRCACHE"
 _U64 = struct.Struct("<Q")
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, offset start, crc
 
 
-def cache_path(mcap: Path) -> Path:
+def cache_path(mcap: Path, kind: str = "review-cache") -> Path:
     """Where the cache of ``mcap`` lives (a hidden file beside it)."""
-    return mcap.with_name(f".{mcap.name}.review-cache")
+    return mcap.with_name(f".{mcap.name}.{kind}")
 
 
 def file_key(mcap: Path) -> dict[str, Any] | None:
@@ -95,21 +97,28 @@ def load(mcap: Path, key: dict[str, Any]) -> dict[str, Any] | None:
         extra = {topic: [(int(t), m) for t, m in msgs]
                  for topic, msgs in header["extra_topics"].items()}
         t = series.pop("\0t")
+        tables: dict[str, dict[str, np.ndarray]] = {}
+        for name in [n for n in series if "\0" in n]:
+            topic, column = name.split("\0", 1)
+            tables.setdefault(topic, {})[column] = series.pop(name)
     except (OSError, ValueError, KeyError, TypeError, struct.error, orjson.JSONDecodeError,
             zstandard.ZstdError):
         return None
     return {"t": t, "series": series, "metadata": header["metadata"], "note": header["note"],
-            "complete": bool(header["complete"]), "extra_topics": extra}
+            "complete": bool(header["complete"]), "extra_topics": extra, "tables": tables}
 
 
 def save(mcap: Path, key: dict[str, Any], t: np.ndarray, series: dict[str, np.ndarray],
          metadata: dict[str, str], note: str, complete: bool,
-         extra_topics: dict[str, list[tuple[int, dict[str, Any]]]]) -> bool:
+         extra_topics: dict[str, list[tuple[int, dict[str, Any]]]],
+         tables: dict[str, dict[str, np.ndarray]]) -> bool:
     """Write the cache of ``mcap`` atomically; False if it could not be written."""
     arrays = []
     parts = []
     offset = 0
-    for name, arr in (("\0t", t), *series.items()):
+    columns = [(f"{topic}\0{name}", arr) for topic, table in tables.items()
+               for name, arr in table.items()]
+    for name, arr in (("\0t", t), *series.items(), *columns):
         arr = np.ascontiguousarray(arr)
         raw = arr.tobytes()
         arrays.append([name, arr.dtype.str, list(arr.shape), offset, len(raw)])
@@ -130,6 +139,61 @@ def save(mcap: Path, key: dict[str, Any], t: np.ndarray, series: dict[str, np.nd
             f.write(_MAGIC + frame)
         os.replace(tmp, target)
     except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        return False
+    return True
+
+
+def load_summary(mcap: Path, key: dict[str, Any]) -> Any | None:
+    """A JSON value cached for ``mcap`` by :func:`save_summary` (the figures a reader
+    computed from the whole file, e.g. the relay log's) if its key matches, else None."""
+    try:
+        raw = cache_path(mcap, "review-summary").read_bytes()
+        if raw[:len(_MAGIC)] != _MAGIC:
+            return None
+        doc = orjson.loads(zstandard.ZstdDecompressor().decompress(raw[len(_MAGIC):]))
+    except (OSError, orjson.JSONDecodeError, zstandard.ZstdError):
+        return None
+    if not isinstance(doc, dict) or doc.get("key") != key:
+        return None
+    return _restore_floats(doc.get("value"))
+
+
+_FLOAT = "\0float"  # {_FLOAT: "nan"}: a float JSON cannot hold
+
+
+def _keep_floats(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return {_FLOAT: repr(value)}
+    if isinstance(value, dict):
+        return {k: _keep_floats(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_keep_floats(v) for v in value]
+    return value
+
+
+def _restore_floats(value: Any) -> Any:
+    if isinstance(value, dict):
+        if set(value) == {_FLOAT}:
+            return float(value[_FLOAT])
+        return {k: _restore_floats(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_restore_floats(v) for v in value]
+    return value
+
+
+def save_summary(mcap: Path, key: dict[str, Any], value: Any) -> bool:
+    """Cache ``value`` (JSON) for ``mcap`` under ``key``, atomically; False on failure."""
+    target = cache_path(mcap, "review-summary")
+    tmp = target.with_name(f"{target.name}.{os.getpid()}.tmp")
+    try:
+        frame = zstandard.ZstdCompressor(level=1).compress(
+            orjson.dumps({"key": key, "value": _keep_floats(value)}))
+        with open(tmp, "wb") as f:
+            f.write(_MAGIC + frame)
+        os.replace(tmp, target)
+    except (OSError, TypeError):
         with contextlib.suppress(OSError):
             tmp.unlink()
         return False

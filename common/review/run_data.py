@@ -10,14 +10,13 @@ file, never used stale).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from itertools import chain
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from common.errors import RunError
-from common.logs.mcap_read import McapReadError, read_mcap
+from common.logs.mcap_read import McapReadError, TableSpec, read_mcap
 from common.review import run_cache
 
 ROLES = ("master", "slave")
@@ -25,7 +24,12 @@ ROLES = ("master", "slave")
 
 @dataclass
 class SideData:
-    """One side's per-tick signals (rows are ticks, columns joints)."""
+    """One side's per-tick signals (rows are ticks, columns joints).
+
+    ``tables`` holds the high-rate topics read as columns (:data:`TABLES`: a message
+    per tick or per arrival), ``extra_topics`` every other topic as (log time, message)
+    pairs; the markers and FrameTransforms (:data:`SKIPPED`) are not read.
+    """
 
     t: np.ndarray
     series: dict[str, np.ndarray]
@@ -33,6 +37,7 @@ class SideData:
     note: str
     complete: bool
     extra_topics: dict[str, list[tuple[int, dict]]] = field(default_factory=dict)
+    tables: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
     def __getitem__(self, key: str) -> np.ndarray:
         return self.series[key]
@@ -56,19 +61,22 @@ _FIELDS = {
     "generator": ("q_d", "qd_d", "qdd_d", "r"),
     "prediction": ("rhat", "replica", "n", "n_replica", "sample_k"),
 }
+#: The receiver's ``/<role>/rx`` and the loop's ``/<role>/loop`` (or ``/loop/timing``).
+RX_TABLE: TableSpec = {"t": "f", "seq": "i", "k": "i", "t_send_ns": "i", "t_recv_ns": "i",
+                       "delay_s": "f", "accepted": "?", "reason": "s"}
+LOOP_TABLE: TableSpec = {"t": "f", "k": "i", "lateness_us": "f", "missed": "?"}
+#: Topics the review never reads: the 3D view's markers and transforms.
+SKIPPED = ("/{role}/tf", "/{role}/scene")
 
 
-def _as_array(values: list) -> np.ndarray:
-    if values and isinstance(values[0], list):
-        width = len(values[0])
-        try:  # ~3x faster than np.asarray on a list of equally long lists
-            if set(map(len, values)) == {width}:
-                flat = np.fromiter(chain.from_iterable(values), float, len(values) * width)
-                return flat.reshape(len(values), width)
-        except (TypeError, ValueError):  # a null (NaN written by the logger), a non-list
-            pass
-    arr = np.asarray(values, dtype=float)
-    return arr.reshape(len(values), -1) if arr.ndim == 1 else arr
+def tables_of(role: str) -> dict[str, TableSpec]:
+    """The topics of a ``role``'s log read as columns, with their fields."""
+    from common.logs.topics import LEGACY_LOOP_TOPIC, loop_topic
+
+    node = {f"/{role}/{topic}": {"t": "f", **dict.fromkeys(names, "v")}
+            for topic, names in _FIELDS.items()}
+    return {**node, f"/{role}/rx": RX_TABLE, loop_topic(role): LOOP_TABLE,
+            LEGACY_LOOP_TOPIC: LOOP_TABLE}
 
 
 def load_side(path: Path, role: str, cache: bool = True) -> SideData:
@@ -78,45 +86,44 @@ def load_side(path: Path, role: str, cache: bool = True) -> SideData:
         hit = run_cache.load(path, key)
         if hit is not None:
             return SideData(hit["t"], hit["series"], hit["metadata"], hit["note"],
-                            hit["complete"], hit["extra_topics"])
+                            hit["complete"], hit["extra_topics"], hit["tables"])
     side = _decode_side(path, role)
     if key is not None and side.complete:
         run_cache.save(path, key, side.t, side.series, side.metadata, side.note,
-                       side.complete, side.extra_topics)
+                       side.complete, side.extra_topics, side.tables)
     return side
 
 
 def _decode_side(path: Path, role: str) -> SideData:
-    contents = read_mcap(path)
+    contents = read_mcap(path, tables_of(role),
+                         skip={name.format(role=role) for name in SKIPPED})
     series: dict[str, np.ndarray] = {}
     t_ref: np.ndarray | None = None
     for topic, names in _FIELDS.items():
-        msgs = contents.topics.get(f"/{role}/{topic}", [])
-        if not msgs:
+        table = contents.tables.pop(f"/{role}/{topic}", None)
+        if table is None or not table["t"].size:
             if not contents.complete:
                 raise RunError(f"{path}: nothing to review, the file was cut before its "
                                f"first complete chunk ({contents.note})")
-            found = ", ".join(sorted(contents.topics)[:8]) or "none"
+            found = ", ".join(sorted([*contents.topics, *contents.tables])[:8]) or "none"
             raise RunError(f"{path}: no messages on /{role}/{topic}; is this a {role} log "
                            f"written by this testbed? (topics in the file: {found})")
-        n = min(len(msgs), len(t_ref)) if t_ref is not None else len(msgs)
-        dicts = [m[1] for m in msgs[:n]]
-        t = np.array([d["t"] for d in dicts], dtype=float)
+        n = min(len(table["t"]), len(t_ref)) if t_ref is not None else len(table["t"])
         if t_ref is None:
-            t_ref = t
+            t_ref = table["t"]
         else:
             t_ref = t_ref[:n]
             for key in list(series):
                 series[key] = series[key][:n]
         for name in names:
-            series[name] = _as_array([d[name] for d in dicts])
+            series[name] = table[name][:n]
     assert t_ref is not None
     meta = {}
     for values in contents.metadata.values():
         meta.update(values)
-    extra = {k: v for k, v in contents.topics.items()
-             if not any(k == f"/{role}/{t}" for t in _FIELDS)}
-    return SideData(t_ref, series, meta, contents.note, contents.complete, extra)
+    tables = {k: v for k, v in contents.tables.items() if v["log_time"].size}
+    return SideData(t_ref, series, meta, contents.note, contents.complete,
+                    dict(contents.topics), tables)
 
 
 def _overlap(m: SideData, s: SideData, notes: list[str]) -> SideData:
@@ -132,7 +139,7 @@ def _overlap(m: SideData, s: SideData, notes: list[str]) -> SideData:
                  f"(master.mcap {m.t[0]:.3f}..{m.t[-1]:.3f} s, slave.mcap "
                  f"{s.t[0]:.3f}..{s.t[-1]:.3f} s)")
     return SideData(m.t[keep], {k: v[keep] for k, v in m.series.items()}, m.metadata,
-                    m.note, m.complete, m.extra_topics)
+                    m.note, m.complete, m.extra_topics, m.tables)
 
 
 #: Logs smaller than this are decoded in one process (a helper would cost more).

@@ -96,7 +96,7 @@ def safeguard_metrics(run: RunData, window: tuple[float, float]) -> dict[str, An
             "late_for_playout": summary.get("late_for_playout",
                                             playout[-1]["late_for_playout"] if playout else 0)}
         delays = summary.get("delays_ticks")
-        rx_logged = f"/{role}/rx" in side.extra_topics
+        rx_logged = f"/{role}/rx" in side.tables
         if delays is not None and not rx_logged:
             d = np.asarray(delays, dtype=float)
             k = np.arange(d.size) * dt
