@@ -83,8 +83,10 @@ class Up:
         for kv in SETS:
             cmd += ["--set", kv]
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, cwd=out.parent)
+        self.stdout = out.parent / f"{out.name}.stdout"
+        with open(self.stdout, "w") as stdout:  # stderr alone is read while it runs
+            self.proc = subprocess.Popen(cmd, env=env, stdout=stdout, stderr=subprocess.PIPE,
+                                         text=True, cwd=out.parent)
         self.lines: list[str] = []
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
@@ -96,13 +98,19 @@ class Up:
 
     def wait(self) -> int:
         try:
-            self.proc.communicate(timeout=120)
+            self.proc.wait(timeout=120)
         finally:
             if self.proc.poll() is None:
                 self.proc.kill()
-                self.proc.communicate()
+                self.proc.wait()
         self.reader.join(5)
         return self.proc.returncode
+
+    def report(self) -> str:
+        """What a failed run printed: the end of its stderr (a traceback included) and
+        of its stdout."""
+        return "\n".join([*self.lines[-40:], "-- stdout:",
+                          *self.stdout.read_text().splitlines()[-15:]])
 
 
 def forgeries_accepted(out: Path) -> int:
@@ -152,7 +160,7 @@ def test_fuzz_against_a_running_pair(tmp_path: Path, fuzz_reference: dict) -> No
         if attacker is not None:
             attacker.close()
         code = up.wait()
-    assert code == 0, "\n".join(up.lines[-30:])
+    assert code == 0, up.report()
     assert sum(sent.values()) >= 10_000 and set(sent) == set(CATEGORIES)
     m = _assert_undisturbed(out, fuzz_reference, FUZZ_DURATION_S)
     seen = {**m["messages"]["master"]["rejected_by"]}
@@ -202,7 +210,7 @@ def test_forged_packets_and_big_payloads_leave_the_run_undisturbed(
         if attacker is not None:
             attacker.close()
         code = up.wait()
-    assert code == 0, "\n".join(up.lines[-30:])
+    assert code == 0, up.report()
     assert flooded > 50
     m = _assert_undisturbed(out, reference)
     at_slave = m["messages"]["slave"]["rejected_by"]
