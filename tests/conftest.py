@@ -124,5 +124,18 @@ def kill_process_groups(*procs: subprocess.Popen) -> None:
         with contextlib.suppress(subprocess.TimeoutExpired, ValueError):
             proc.communicate(timeout=10)
 
+#: Process groups a test started (``start_new_session=True``) and may leave running:
+#: every one is SIGKILLed after the test, pass or fail.
+STARTED_GROUPS: list[int] = []
+
+
+@pytest.fixture(autouse=True)
+def _kill_started_groups():
+    yield
+    while STARTED_GROUPS:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(STARTED_GROUPS.pop(), signal.SIGKILL)
+
+
 # the mutation check runs the suite on mutated copies of the tree; never collected here
 collect_ignore = ["mutation"]

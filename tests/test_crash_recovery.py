@@ -3,7 +3,6 @@ files, missing files, foreign MCAP files and wrong folders."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
@@ -11,10 +10,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import STARTED_GROUPS
 from mcap.writer import Writer
 
 from common.logs.mcap_read import McapReadError, read_mcap
@@ -27,25 +26,13 @@ def _teleop(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120)
 
 
-_STARTED: list[int] = []
-
-
-@pytest.fixture(autouse=True)
-def _kill_leftovers() -> Iterator[None]:
-    """Whatever a test leaves running (its fake program's group) is killed after it."""
-    yield
-    while _STARTED:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(_STARTED.pop(), signal.SIGKILL)
-
-
 def _start(out: Path, *flags: str, duration: float = 30.0
            ) -> tuple[subprocess.Popen[str], float]:
     """Start the fake program in its own session; return it and its start time."""
     proc = subprocess.Popen([sys.executable, str(FAKE), str(out), str(duration), "--realtime",
                              *flags], stdout=subprocess.PIPE, text=True,
                             start_new_session=True)
-    _STARTED.append(proc.pid)
+    STARTED_GROUPS.append(proc.pid)
     assert proc.stdout is not None
     line = proc.stdout.readline()
     assert line.startswith("START "), line

@@ -9,16 +9,15 @@ which the design makes exactly ``[safety] silence_ms`` (no wall-clock threshold 
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import STARTED_GROUPS
 
 from common.logs.mcap_read import read_mcap
 from common.net.zenoh_io import free_port
@@ -27,17 +26,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SETS = ["link.m2s.delay_ms=20", "link.s2m.delay_ms=20",
         'operator={kind="chirp",amplitude=[0.3,0.15],f0=0.2,f1=0.5,t_start=0.2,t_end=60.0}']
 SILENCE_TICKS = 50  # [safety] silence_ms default at 1 kHz
-
-_STARTED: list[int] = []
-
-
-@pytest.fixture(autouse=True)
-def _kill_leftovers() -> Iterator[None]:
-    yield
-    while _STARTED:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(_STARTED.pop(), signal.SIGKILL)
-
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
@@ -50,7 +38,7 @@ def _spawn(module: str, args: list[str], log: Path) -> subprocess.Popen[bytes]:
     fh = log.open("w")
     proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=fh,
                             stderr=subprocess.STDOUT, env=_env(), start_new_session=True)
-    _STARTED.append(proc.pid)
+    STARTED_GROUPS.append(proc.pid)
     return proc
 
 
