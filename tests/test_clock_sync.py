@@ -95,3 +95,43 @@ def test_client_without_server_times_out() -> None:
             ClockSyncClient(s, key="test/clock/nobody").sync(n=2, interval_s=0.0, timeout_s=0.2)
     finally:
         close_session(s)
+
+
+@pytest.mark.net
+def test_authenticated_clock_sync_admits_the_master_alone(tmp_path) -> None:
+    """With the per-run secret the slave's clock-sync server answers the master's
+    credentials only: a client without credentials, or with the relay's or the slave's,
+    gets no reply (so none can skew the offset the delay measurement rests on)."""
+    from common.net.auth import apply_sync_auth, create_run_auth
+
+    auth = create_run_auth(tmp_path / "auth")
+    port = free_port()
+    cfg = make_config(listen=[f"tcp/127.0.0.1:{port}"])
+    apply_sync_auth(cfg, auth, "slave")
+    server_s = open_session(cfg)
+    server = ClockSyncServer(server_s, key="test/clock")
+    try:
+        for who in (None, "relay", "slave", "master"):
+            cfg = make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+            if who is not None:
+                apply_sync_auth(cfg, auth, who)
+            try:
+                client_s = open_session(cfg)
+            except Exception:  # refused at the handshake: nothing to query
+                assert who != "master"
+                continue
+            served = server.served
+            try:
+                client = ClockSyncClient(client_s, key="test/clock")
+                if who == "master":
+                    assert client.sync(n=5, interval_s=0.002, timeout_s=2.0).n >= 3
+                    assert server.served > served
+                else:
+                    with pytest.raises(TimeoutError):
+                        client.sync(n=3, interval_s=0.0, timeout_s=0.3)
+                    assert server.served == served  # no query of theirs reached it
+            finally:
+                close_session(client_s)
+    finally:
+        server.close()
+        close_session(server_s)

@@ -294,15 +294,11 @@ def test_malformed_hello_never_crashes(data: bytes, looks_like_hello: bool) -> N
     assert parse_hello(data) is None
 
 
-@pytest.mark.net
-@pytest.mark.slow
-@pytest.mark.parametrize("scheme", ["tdpa"])
-def test_up_classic_scheme_over_the_network(tmp_path: Path, scheme: str) -> None:
-    """A classic scheme in real time: version-2 messages cross Zenoh and the relay both
-    ways, every one accepted, and its energy figure holds over the measured delays."""
+def _up(tmp_path: Path, *flags: str) -> Path:
+    """``teleop up --quiet`` of the shortened scenario with ``flags``; its run folder
+    (the test fails, with the run's output, unless it ends well within TIMEOUT_S)."""
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "common.cli", "up", "--duration", "6", "--out", str(out),
-           "--start-delay", "10", "--quiet", "--scheme", scheme]
+    cmd = [sys.executable, "-m", "common.cli", "up", "--out", str(out), "--quiet", *flags]
     for kv in SETS:
         cmd += ["--set", kv]
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -315,6 +311,34 @@ def test_up_classic_scheme_over_the_network(tmp_path: Path, scheme: str) -> None
     finally:
         kill_process_groups(proc)
     assert proc.returncode == 0, output[-3000:]
+    return out
+
+
+@pytest.mark.net
+def test_up_with_clock_sync_measures_the_offset_over_the_authenticated_link(
+        tmp_path: Path) -> None:
+    """``teleop up --clock-sync`` (authenticated, the default): the master measures the
+    slave's clock offset on the direct link before the run; both run on this host's
+    clock, so the true offset is 0 and must lie within the estimate's uncertainty."""
+    out = _up(tmp_path, "--duration", "2", "--clock-sync")
+    assert (out / "auth" / "sync.dict").is_file()
+    meta = {}
+    for values in read_mcap(out / "master.mcap").metadata.values():
+        meta.update(values)
+    clock = json.loads(meta["clock"])
+    assert clock["mode"] == "clock-sync client" and clock["n"] >= 8, clock
+    assert abs(clock["offset_ns"]) <= clock["uncertainty_ns"] < 1_000_000, clock
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["messages"]["master"]["received"] > 1000
+
+
+@pytest.mark.net
+@pytest.mark.slow
+@pytest.mark.parametrize("scheme", ["tdpa"])
+def test_up_classic_scheme_over_the_network(tmp_path: Path, scheme: str) -> None:
+    """A classic scheme in real time: version-2 messages cross Zenoh and the relay both
+    ways, every one accepted, and its energy figure holds over the measured delays."""
+    out = _up(tmp_path, "--duration", "6", "--start-delay", "10", "--scheme", scheme)
     m = json.loads((out / "metrics.json").read_text())
     assert m["scheme"] == scheme and m["run"]["mode"] == "realtime"
     assert "pred_err_md_max" not in m  # no predictor: absent

@@ -15,10 +15,14 @@ programs take the same ``--auth DIR``. Each program then (:func:`apply_auth`):
   only the ``.../rx`` keys to them. Holding the slave's credentials does not let a peer
   publish on the master's keys;
 - the **master** and the **slave** check anyone connecting to their own listen endpoint
-  against ``peer.dict``, which holds only the relay's entry.
+  against ``peer.dict``, which holds only the relay's entry;
+- the optional **clock-sync** link (``--clock-sync``: the master queries the slave's
+  clock directly, not through the relay; :func:`apply_sync_auth`): the slave's server
+  accepts only the master's credentials (``sync.dict``), so no other process can answer
+  or skew the offset the delay measurement rests on.
 
-Files: ``<role>.json`` (``{"user", "password"}``), ``relay.dict`` and ``peer.dict``
-(Zenoh's ``dictionary_file`` format, one ``user:password`` per line). For hosts on
+Files: ``<role>.json`` (``{"user", "password"}``), ``relay.dict``, ``peer.dict`` and
+``sync.dict`` (Zenoh's ``dictionary_file`` format, one ``user:password`` per line). For hosts on
 untrusted networks use TLS or mTLS as well: example configs in
 ``common/net/zenoh_configs/`` (pass one with ``--config``).
 """
@@ -60,8 +64,9 @@ def create_run_auth(directory: Path) -> Path:
         _write_private(directory / f"{role}.json", json.dumps(c) + "\n")
     _write_private(directory / "relay.dict", "".join(
         f"{c['user']}:{c['password']}\n" for role, c in creds.items() if role != "relay"))
-    relay = creds["relay"]
+    relay, master = creds["relay"], creds["master"]
     _write_private(directory / "peer.dict", f"{relay['user']}:{relay['password']}\n")
+    _write_private(directory / "sync.dict", f"{master['user']}:{master['password']}\n")
     return directory
 
 
@@ -106,13 +111,23 @@ def apply_auth(cfg: Any, directory: Path | str, role: str, prefix: str = "teleop
     """Insert ``role``'s credentials, its dictionary of accepted peers and (relay) the
     access control into a Zenoh config (see the module doc)."""
     directory = Path(directory)
+    _insert_usrpwd(cfg, directory, role, "relay.dict" if role == "relay" else "peer.dict")
+    if role == "relay":
+        cfg.insert_json5("access_control", json.dumps(relay_acl(prefix)))
+
+
+def apply_sync_auth(cfg: Any, directory: Path | str, role: str) -> None:
+    """Credentials for the clock-sync session of ``role`` (master or slave): the slave's
+    server accepts the master alone (``sync.dict``)."""
+    _insert_usrpwd(cfg, Path(directory), role, "sync.dict")
+
+
+def _insert_usrpwd(cfg: Any, directory: Path, role: str, dictionary: str) -> None:
     c = load_credentials(directory, role)
-    dict_file = directory / ("relay.dict" if role == "relay" else "peer.dict")
+    dict_file = directory / dictionary
     if not dict_file.is_file():
         raise AuthError(f"auth file {dict_file} is missing; make the directory with "
                         "`teleop auth DIR`")
     cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(c["user"]))
     cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(c["password"]))
     cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dict_file)))
-    if role == "relay":
-        cfg.insert_json5("access_control", json.dumps(relay_acl(prefix)))

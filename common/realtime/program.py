@@ -209,13 +209,22 @@ class SideProgram:
         o, role = self.opts, self.role
         if not o.clock_sync:
             return
+
+        def session(**endpoints: list[str]) -> Any:
+            cfg = make_config(**endpoints)
+            if o.auth is not None:  # the slave's server admits the master alone
+                from common.net.auth import apply_sync_auth
+
+                apply_sync_auth(cfg, o.auth, role)
+            return open_session(cfg)
+
         if role == "slave":
-            self._sync_session = open_session(make_config(listen=[o.sync_endpoint]))
+            self._sync_session = session(listen=[o.sync_endpoint])
             self._sync_server = ClockSyncServer(self._sync_session)
             self.clock = {"mode": "clock-sync server", "endpoint": o.sync_endpoint}
             say(role, f"clock-sync server on {o.sync_endpoint}")
             return
-        self._sync_session = open_session(make_config(listen=[], connect=[o.sync_endpoint]))
+        self._sync_session = session(listen=[], connect=[o.sync_endpoint])
         client = ClockSyncClient(self._sync_session)
         deadline = time.monotonic() + o.wait_timeout_s
         while True:
