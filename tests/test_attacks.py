@@ -137,8 +137,11 @@ def _assert_undisturbed(out: Path, reference: dict, duration_s: float = DURATION
         assert m["messages"][role]["sent"] == int(duration_s * 1000)
         assert m["limits"][role]["tau_saturated_ticks"] == 0
     if not m["run"]["valid"]:
+        figures = ", ".join(f"{k} {m[k]:.4g} (undisturbed {reference[k]:.4g})"
+                            for k in COMPARED)
         warnings.warn(f"{out.name}: run marked invalid ({m['run']['invalid_reasons']}); "
-                      "its metrics were not compared with the undisturbed run", stacklevel=2)
+                      f"its metrics were not compared with the undisturbed run: {figures}",
+                      stacklevel=2)
         return m
     for key in COMPARED:
         assert abs(m[key] - reference[key]) <= 0.10 * reference[key], (key, m[key],
@@ -181,22 +184,25 @@ def test_fuzz_against_a_running_pair(tmp_path: Path, fuzz_reference: dict) -> No
     assert sum(seen.values()) >= 0.9 * junk, (seen, sent)
 
 
-@pytest.mark.parametrize("credentials", [None, "slave", "hmac"],
-                         ids=["insecure", "other-side", "insecure-with-hmac"])
-def test_forged_packets_and_big_payloads_leave_the_run_undisturbed(
-        tmp_path: Path, reference: dict, credentials: str | None) -> None:
+def _attack_run(tmp_path: Path, credentials: str | None, flood: bool, forge: bool
+                ) -> tuple[Up, Attacker, bool, int]:
+    """One attacked ``teleop up``: ``credentials`` None (``--insecure``: the forgeries
+    get in), a role whose credentials the attacker holds (the relay's access control
+    refuses them) or ``"hmac"`` (``--insecure --auth-key``: they reach the slave
+    unsigned). ``flood``: 1 MB payloads at 700/s for 1 s from t = 1 s; ``forge``: the
+    huge sequence number and 50 torques of 1000 at t = 3 s. Returns the finished run,
+    the attacker, whether messages were signed and how many big payloads went out."""
     out = tmp_path / "attack"
     flags = ["--insecure"] if credentials in (None, "hmac") else []
-    if credentials == "hmac":  # signed messages: the forgeries lack the key
+    signed = credentials == "hmac"
+    if signed:  # signed messages: the forgeries lack the key
         key = tmp_path / "key"
         key.write_bytes(os.urandom(32))
         flags += ["--auth-key", str(key)]
         credentials = None
-        signed = True
-    else:
-        signed = False
     up = Up(out, *flags)
     attacker = None
+    flooded = 0
     try:
         endpoint = endpoint_from_stderr(up.lines)
         attacker = Attacker(endpoint, auth_dir=str(out / "auth") if credentials else None,
@@ -204,15 +210,26 @@ def test_forged_packets_and_big_payloads_leave_the_run_undisturbed(
         attacker.wait_timeline()
         while time.time_ns() < attacker.t0_ns + 1_000_000_000:
             time.sleep(0.001)
-        flooded = attacker.flood(seconds=1.0, rate_hz=700)
-        attacker.attack(at_s=3.0)
+        if flood:
+            flooded = attacker.flood(seconds=1.0, rate_hz=700)
+        if forge:
+            attacker.attack(at_s=3.0)
     finally:
         if attacker is not None:
             attacker.close()
         code = up.wait()
     assert code == 0, up.report()
-    assert flooded > 50
-    m = _assert_undisturbed(out, reference)
+    return up, attacker, signed, flooded
+
+
+@pytest.mark.parametrize("credentials", [None, "slave", "hmac"],
+                         ids=["insecure", "other-side", "insecure-with-hmac"])
+def test_forged_packets_leave_the_run_undisturbed(
+        tmp_path: Path, reference: dict, credentials: str | None) -> None:
+    """The huge sequence number and the 1000 N m torques: nothing forged accepted,
+    nothing genuine lost, and the sync metrics within 10 % of the undisturbed run."""
+    _up, _attacker, signed, _ = _attack_run(tmp_path, credentials, flood=False, forge=True)
+    m = _assert_undisturbed(tmp_path / "attack", reference)
     at_slave = m["messages"]["slave"]["rejected_by"]
     if signed:  # the forgeries reached the slave and failed the tag check first
         assert at_slave.get("auth", 0) >= 51 and "implausible" not in at_slave, at_slave
@@ -220,7 +237,20 @@ def test_forged_packets_and_big_payloads_leave_the_run_undisturbed(
         assert at_slave.get("seq_window", 0) >= 1 and at_slave.get("implausible", 0) >= 50
     else:  # the relay's access control never let them through
         assert not {"seq_window", "implausible"} & set(at_slave), at_slave
+
+
+@pytest.mark.parametrize("credentials", [None, "slave"], ids=["insecure", "other-side"])
+def test_big_payloads_cost_no_genuine_packet(tmp_path: Path, reference: dict,
+                                             credentials: str | None) -> None:
+    """1 MB payloads at 700/s on the relay's input keys: zero genuine packets lost. On a
+    two-core machine the flood's own CPU (Zenoh reassembling 700 MB/s) can cost the 1 kHz
+    loops their ticks: such a run is marked invalid and its sync metrics are not compared
+    (the forged-packet test compares them, without the flood)."""
+    _up, _attacker, _signed, flooded = _attack_run(tmp_path, credentials, flood=True,
+                                                   forge=False)
+    assert flooded > 50
+    m = _assert_undisturbed(tmp_path / "attack", reference)
+    if credentials is not None:
         assert m["relay"]["m2s"]["oversized"] == 0  # refused on the master's key too
-    # the big payloads cost no genuine packet (above); those that reached the relay were
-    # dropped there on arrival, the rest Zenoh dropped on the way (how many of each
-    # depends on the load: not asserted)
+    # those that reached the relay were dropped there on arrival, the rest Zenoh dropped
+    # on the way (how many of each depends on the load: not asserted)

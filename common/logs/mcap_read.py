@@ -166,7 +166,7 @@ class _Builder:
         if channel.topic in self._skip:
             msgs: list[tuple[int, dict[str, Any]]] = []  # read, counted, not kept
         elif channel.topic in self._specs:
-            msgs = []  # a staging list: its batches become columns (_flush_table)
+            msgs = []  # a staging list: its batches become columns (_flush_tables)
             self._parts.setdefault(channel.topic, [])
         else:
             msgs = c.topics.setdefault(channel.topic, [])
@@ -296,12 +296,15 @@ def _concat(parts: list[dict[str, np.ndarray]], spec: TableSpec) -> dict[str, np
     if t.size > 1 and bool(np.any(t[1:] < t[:-1])):
         order = np.argsort(t, kind="stable")
         for name, kind in spec.items():
-            if kind == "r":
+            if kind == "r":  # move each row's run of values along with the row
                 lengths = table[name + "#"]
                 starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-                idx = [np.arange(starts[i], starts[i] + lengths[i]) for i in order]
-                table[name] = table[name][np.concatenate(idx)] if idx else table[name]
-                table[name + "#"] = lengths[order]
+                moved = lengths[order]
+                new_starts = np.concatenate([[0], np.cumsum(moved)[:-1]])
+                idx = (np.arange(int(moved.sum())) - np.repeat(new_starts, moved)
+                       + np.repeat(starts[order], moved))
+                table[name] = table[name][idx]
+                table[name + "#"] = moved
             else:
                 table[name] = table[name][order]
         table["log_time"] = t[order]
