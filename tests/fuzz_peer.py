@@ -137,8 +137,10 @@ class Attacker:
             return b"\x8f\xa1h" + rng.randbytes(rng.randint(0, 200))
         if category == "valid_hello":
             return encode_hello(self.forged(direction), 0, 0)
-        if category == "negative_delay":
-            return encode(self.forged(direction, t_ns=now + 10**9))
+        if category == "negative_delay":  # stamped 10 s ahead: still in the future when
+            # it arrives, however long a starved machine holds it (1 s ahead was not: a
+            # message held over 1 s is indistinguishable from a stalled sender's catch-up)
+            return encode(self.forged(direction, t_ns=now + 10 * 10**9))
         if category == "replay":  # a genuine message of this direction, seen before
             with self._lock:
                 return self.last.get(direction, b"\xc1")
