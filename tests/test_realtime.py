@@ -294,9 +294,10 @@ def test_malformed_hello_never_crashes(data: bytes, looks_like_hello: bool) -> N
     assert parse_hello(data) is None
 
 
-def _up(tmp_path: Path, *flags: str) -> Path:
-    """``teleop up --quiet`` of the shortened scenario with ``flags``; its run folder
-    (the test fails, with the run's output, unless it ends well within TIMEOUT_S)."""
+def _up(tmp_path: Path, *flags: str) -> tuple[Path, str]:
+    """``teleop up --quiet`` of the shortened scenario with ``flags``: its run folder and
+    what it printed (the test fails, with that output, unless it ends well within
+    TIMEOUT_S)."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "common.cli", "up", "--out", str(out), "--quiet", *flags]
     for kv in SETS:
@@ -311,7 +312,7 @@ def _up(tmp_path: Path, *flags: str) -> Path:
     finally:
         kill_process_groups(proc)
     assert proc.returncode == 0, output[-3000:]
-    return out
+    return out, output
 
 
 @pytest.mark.net
@@ -320,7 +321,7 @@ def test_up_with_clock_sync_measures_the_offset_over_the_authenticated_link(
     """``teleop up --clock-sync`` (authenticated, the default): the master measures the
     slave's clock offset on the direct link before the run; both run on this host's
     clock, so the true offset is 0 and must lie within the estimate's uncertainty."""
-    out = _up(tmp_path, "--duration", "2", "--clock-sync")
+    out, _ = _up(tmp_path, "--duration", "2", "--clock-sync")
     assert (out / "auth" / "sync.dict").is_file()
     meta = {}
     for values in read_mcap(out / "master.mcap").metadata.values():
@@ -333,12 +334,32 @@ def test_up_with_clock_sync_measures_the_offset_over_the_authenticated_link(
 
 
 @pytest.mark.net
+def test_a_run_beside_another_says_it_is_not_to_be_trusted(tmp_path: Path) -> None:
+    """A second run on the same machine (here a process that looks like another run's
+    relay) is warned about at the start and marked ``run.valid = false`` with the
+    reason, in metrics.json and in the first line of the printed table."""
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)",
+                              "-m", "netem"], start_new_session=True)
+    try:
+        out, output = _up(tmp_path, "--duration", "1")
+    finally:
+        kill_process_groups(other)
+    assert "another run is going on on this machine" in output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["run"]["valid"] is False
+    assert any(str(other.pid) in r and "another run" in r for r in m["run"]["invalid_reasons"])
+    lines = output.splitlines()
+    first = lines[next(i for i, ln in enumerate(lines) if ln.startswith("  window ")) - 1]
+    assert first.startswith("  run NOT VALID") and "another run" in first, first
+
+
+@pytest.mark.net
 @pytest.mark.slow
 @pytest.mark.parametrize("scheme", ["tdpa"])
 def test_up_classic_scheme_over_the_network(tmp_path: Path, scheme: str) -> None:
     """A classic scheme in real time: version-2 messages cross Zenoh and the relay both
     ways, every one accepted, and its energy figure holds over the measured delays."""
-    out = _up(tmp_path, "--duration", "6", "--start-delay", "10", "--scheme", scheme)
+    out, _ = _up(tmp_path, "--duration", "6", "--start-delay", "10", "--scheme", scheme)
     m = json.loads((out / "metrics.json").read_text())
     assert m["scheme"] == scheme and m["run"]["mode"] == "realtime"
     assert "pred_err_md_max" not in m  # no predictor: absent
