@@ -117,7 +117,7 @@ def bench_soak(minutes: float, out_dir: Path | None = None) -> dict[str, Any]:
     duration = minutes * 60.0
     out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="soak-"))
     floor = subprocess.Popen([sys.executable, "-c", FLOOR, f"{duration + 4:g}"], env=env,
-                             stdout=subprocess.PIPE, text=True)
+                             stdout=subprocess.DEVNULL)
     samples: dict[str, list[tuple[float, float]]] = {}
     done = threading.Event()
     t_start = time.monotonic()
@@ -154,7 +154,9 @@ def bench_soak(minutes: float, out_dir: Path | None = None) -> dict[str, Any]:
     finally:
         done.set()
         sampler.join(10)
-        floor.wait(timeout=60)
+        if floor.poll() is None:  # the run ended (or was interrupted) first: its floor
+            floor.terminate()     # has nothing left to measure
+        floor.wait(timeout=10)
         print(file=sys.stderr)
     warm = min(30.0, 0.1 * duration) + 4.0  # + the start delay
     result: dict[str, Any] = {"minutes": minutes, "sample_s": SAMPLE_S, "warmup_s": warm,
