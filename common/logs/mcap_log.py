@@ -228,7 +228,7 @@ class _FileWriter:
         self._seen_max = -1  # newest log time fed
         self._emitted_max = -1  # newest log time written into a chunk
         self._seen_marks: deque[tuple[float, int]] = deque()  # (flush time, _seen_max)
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes: list[bytes] = []  # serialized ChunkIndex records
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = {}
         self._t_min: int | None = None
@@ -418,12 +418,14 @@ class _FileWriter:
         for cid, part in parts:
             offsets[cid] = self._pos
             self._emit(part)
-        self._chunk_indexes.append(ChunkIndex(
+        # kept serialized (~1/5 of the record object's memory): the summary lists every
+        # chunk, so this is the one thing a writer holds for as long as the run lasts
+        self._chunk_indexes.append(_record(ChunkIndex(
             message_start_time=t_lo, message_end_time=t_hi, chunk_start_offset=chunk_start,
             chunk_length=len(chunk_rec), message_index_offsets=offsets,
             message_index_length=self._pos - mi_start, compression="zstd",
             compressed_size=len(compressed), uncompressed_size=len(data),
-        ))
+        )))
         self._t_min = t_lo if self._t_min is None else min(self._t_min, t_lo)
         self._t_max = max(self._t_max, t_hi)
 
@@ -475,7 +477,7 @@ class _FileWriter:
                     message_end_time=self._t_max,
                     channel_message_counts=dict(self._counts),
                 ))]),
-                (Opcode.CHUNK_INDEX, [_record(c) for c in self._chunk_indexes]),
+                (Opcode.CHUNK_INDEX, self._chunk_indexes),
                 (Opcode.METADATA_INDEX, [_record(m) for m in self._metadata_indexes]),
             ]
             summary = bytearray()
