@@ -185,13 +185,13 @@ def test_fuzz_against_a_running_pair(tmp_path: Path, fuzz_reference: dict) -> No
 
 
 def _attack_run(tmp_path: Path, credentials: str | None, flood: bool, forge: bool
-                ) -> tuple[Up, Attacker, bool, int]:
+                ) -> tuple[bool, int]:
     """One attacked ``teleop up``: ``credentials`` None (``--insecure``: the forgeries
     get in), a role whose credentials the attacker holds (the relay's access control
     refuses them) or ``"hmac"`` (``--insecure --auth-key``: they reach the slave
     unsigned). ``flood``: 1 MB payloads at 700/s for 1 s from t = 1 s; ``forge``: the
-    huge sequence number and 50 torques of 1000 at t = 3 s. Returns the finished run,
-    the attacker, whether messages were signed and how many big payloads went out."""
+    huge sequence number and 50 torques of 1000 at t = 3 s. Returns whether messages
+    were signed and how many big payloads went out; the run is in ``tmp_path/attack``."""
     out = tmp_path / "attack"
     flags = ["--insecure"] if credentials in (None, "hmac") else []
     signed = credentials == "hmac"
@@ -219,7 +219,7 @@ def _attack_run(tmp_path: Path, credentials: str | None, flood: bool, forge: boo
             attacker.close()
         code = up.wait()
     assert code == 0, up.report()
-    return up, attacker, signed, flooded
+    return signed, flooded
 
 
 @pytest.mark.parametrize("credentials", [None, "slave", "hmac"],
@@ -228,7 +228,7 @@ def test_forged_packets_leave_the_run_undisturbed(
         tmp_path: Path, reference: dict, credentials: str | None) -> None:
     """The huge sequence number and the 1000 N m torques: nothing forged accepted,
     nothing genuine lost, and the sync metrics within 10 % of the undisturbed run."""
-    _up, _attacker, signed, _ = _attack_run(tmp_path, credentials, flood=False, forge=True)
+    signed, _ = _attack_run(tmp_path, credentials, flood=False, forge=True)
     m = _assert_undisturbed(tmp_path / "attack", reference)
     at_slave = m["messages"]["slave"]["rejected_by"]
     if signed:  # the forgeries reached the slave and failed the tag check first
@@ -246,8 +246,7 @@ def test_big_payloads_cost_no_genuine_packet(tmp_path: Path, reference: dict,
     two-core machine the flood's own CPU (Zenoh reassembling 700 MB/s) can cost the 1 kHz
     loops their ticks: such a run is marked invalid and its sync metrics are not compared
     (the forged-packet test compares them, without the flood)."""
-    _up, _attacker, _signed, flooded = _attack_run(tmp_path, credentials, flood=True,
-                                                   forge=False)
+    _, flooded = _attack_run(tmp_path, credentials, flood=True, forge=False)
     assert flooded > 50
     m = _assert_undisturbed(tmp_path / "attack", reference)
     if credentials is not None:
