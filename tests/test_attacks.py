@@ -104,6 +104,8 @@ class Up:
                 self.proc.kill()
                 self.proc.wait()
         self.reader.join(5)
+        if self.proc.stderr is not None:
+            self.proc.stderr.close()
         return self.proc.returncode
 
     def report(self) -> str:
@@ -125,18 +127,21 @@ def forgeries_accepted(out: Path) -> int:
     return bad
 
 
-def _assert_undisturbed(out: Path, reference: dict, duration_s: float = DURATION_S) -> dict:
-    """Nothing forged accepted, nothing genuine lost, no limit hit; and, when the run says
-    it can be trusted (``run.valid``: the machine gave it its ticks and a delay close to
-    the model's), the sync metrics within 10 % of the undisturbed run. An invalid run's
-    metrics measure the machine, not the attack; that is warned about, not compared."""
+def _assert_undisturbed(out: Path, reference: dict, duration_s: float = DURATION_S,
+                        always_compare: bool = True) -> dict:
+    """Nothing forged accepted, nothing genuine lost, no limit hit, and the sync metrics
+    within 10 % of the undisturbed run. ``always_compare=False``: only when the run says
+    it can be trusted (``run.valid``); an invalid run's metrics then measure the machine,
+    not the attack, which is warned about with the figures. (On the 2-vCPU development
+    machine nearly every real-time run is flagged for a delay p99 5-13 ms above the
+    model's, while its sync metrics stay within 0.2 % of the undisturbed run's.)"""
     m = json.loads((out / "metrics.json").read_text())
     assert forgeries_accepted(out) == 0
     for role in ("master", "slave"):
         assert m["messages"][role]["lost"] == 0, m["messages"]
         assert m["messages"][role]["sent"] == int(duration_s * 1000)
         assert m["limits"][role]["tau_saturated_ticks"] == 0
-    if not m["run"]["valid"]:
+    if not m["run"]["valid"] and not always_compare:
         figures = ", ".join(f"{k} {m[k]:.4g} (undisturbed {reference[k]:.4g})"
                             for k in COMPARED)
         warnings.warn(f"{out.name}: run marked invalid ({m['run']['invalid_reasons']}); "
@@ -248,7 +253,7 @@ def test_big_payloads_cost_no_genuine_packet(tmp_path: Path, reference: dict,
     (the forged-packet test compares them, without the flood)."""
     _, flooded = _attack_run(tmp_path, credentials, flood=True, forge=False)
     assert flooded > 50
-    m = _assert_undisturbed(tmp_path / "attack", reference)
+    m = _assert_undisturbed(tmp_path / "attack", reference, always_compare=False)
     if credentials is not None:
         assert m["relay"]["m2s"]["oversized"] == 0  # refused on the master's key too
     # those that reached the relay were dropped there on arrival, the rest Zenoh dropped
