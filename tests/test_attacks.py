@@ -127,25 +127,36 @@ def forgeries_accepted(out: Path) -> int:
     return bad
 
 
-def _assert_undisturbed(out: Path, reference: dict, duration_s: float = DURATION_S,
-                        always_compare: bool = True) -> dict:
+def machine_disturbed(m: dict) -> list[str]:
+    """What in a run's metrics says the machine disturbed its loops: missed ticks, a side
+    in safe mode (its peer silent for 50 ms), a lost peer, another run. A delay p99 a few
+    ms above the model's alone does not: on the 2-vCPU development machine nearly every
+    real-time run has that tail, and its sync metrics stay within 0.2 % of the
+    undisturbed run's."""
+    out = [r for r in m["run"]["invalid_reasons"] if not r.startswith("delay ")]
+    for role, sm in (m.get("safe_mode") or {}).items():
+        if sm.get("intervals"):
+            out.append(f"{role} in safe mode {len(sm['intervals'])} time(s)")
+    return out
+
+
+def _assert_undisturbed(out: Path, reference: dict, duration_s: float = DURATION_S) -> dict:
     """Nothing forged accepted, nothing genuine lost, no limit hit, and the sync metrics
-    within 10 % of the undisturbed run. ``always_compare=False``: only when the run says
-    it can be trusted (``run.valid``); an invalid run's metrics then measure the machine,
-    not the attack, which is warned about with the figures. (On the 2-vCPU development
-    machine nearly every real-time run is flagged for a delay p99 5-13 ms above the
-    model's, while its sync metrics stay within 0.2 % of the undisturbed run's.)"""
+    within 10 % of the undisturbed run unless the machine disturbed the loops
+    (:func:`machine_disturbed`: on two cores the attacker's own traffic, 1 MB payloads
+    reassembled by Zenoh, can starve them); then the figures are given in a warning."""
     m = json.loads((out / "metrics.json").read_text())
     assert forgeries_accepted(out) == 0
     for role in ("master", "slave"):
         assert m["messages"][role]["lost"] == 0, m["messages"]
         assert m["messages"][role]["sent"] == int(duration_s * 1000)
         assert m["limits"][role]["tau_saturated_ticks"] == 0
-    if not m["run"]["valid"] and not always_compare:
+    disturbed = machine_disturbed(m)
+    if disturbed:
         figures = ", ".join(f"{k} {m[k]:.4g} (undisturbed {reference[k]:.4g})"
                             for k in COMPARED)
-        warnings.warn(f"{out.name}: run marked invalid ({m['run']['invalid_reasons']}); "
-                      f"its metrics were not compared with the undisturbed run: {figures}",
+        warnings.warn(f"{out.name}: the machine disturbed the run ({disturbed}); its "
+                      f"metrics were not compared with the undisturbed run: {figures}",
                       stacklevel=2)
         return m
     for key in COMPARED:
@@ -249,11 +260,11 @@ def test_big_payloads_cost_no_genuine_packet(tmp_path: Path, reference: dict,
                                              credentials: str | None) -> None:
     """1 MB payloads at 700/s on the relay's input keys: zero genuine packets lost. On a
     two-core machine the flood's own CPU (Zenoh reassembling 700 MB/s) can cost the 1 kHz
-    loops their ticks: such a run is marked invalid and its sync metrics are not compared
-    (the forged-packet test compares them, without the flood)."""
+    loops their ticks; the sync metrics of such a run are not compared (the forged-packet
+    test compares them, without the flood)."""
     _, flooded = _attack_run(tmp_path, credentials, flood=True, forge=False)
     assert flooded > 50
-    m = _assert_undisturbed(tmp_path / "attack", reference, always_compare=False)
+    m = _assert_undisturbed(tmp_path / "attack", reference)
     if credentials is not None:
         assert m["relay"]["m2s"]["oversized"] == 0  # refused on the master's key too
     # those that reached the relay were dropped there on arrival, the rest Zenoh dropped
