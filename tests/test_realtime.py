@@ -234,18 +234,7 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_bench_net_layout(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "bench", "net", "--json",
-                             "--duration", "4", "--output", str(out)], env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=tmp_path, start_new_session=True)
-    try:
-        _, err = proc.communicate(timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        kill_process_groups(proc)
-        pytest.fail(f"bench net did not finish within {TIMEOUT_S} s")
-    finally:
-        kill_process_groups(proc)
-    assert proc.returncode == 0, err[-3000:]
+    _teleop(tmp_path, "bench", "net", "--json", "--duration", "4", "--output", str(out))
     res = json.loads(out.read_text())
     for name in ("master", "slave", "relay"):
         assert set(res["loop"][name]) >= {"lateness_p50_us", "lateness_p99_us",
@@ -294,25 +283,30 @@ def test_malformed_hello_never_crashes(data: bytes, looks_like_hello: bool) -> N
     assert parse_hello(data) is None
 
 
-def _up(tmp_path: Path, *flags: str) -> tuple[Path, str]:
-    """``teleop up --quiet`` of the shortened scenario with ``flags``: its run folder and
-    what it printed (the test fails, with that output, unless it ends well within
-    TIMEOUT_S)."""
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "common.cli", "up", "--out", str(out), "--quiet", *flags]
-    for kv in SETS:
-        cmd += ["--set", kv]
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, cwd=tmp_path, start_new_session=True)
+def _teleop(tmp_path: Path, *args: str) -> str:
+    """``teleop ARGS`` in its own session, in ``tmp_path``: what it printed (stdout and
+    stderr). The test fails, with that output, unless it exits 0 within TIMEOUT_S; every
+    process it launched is killed afterwards."""
+    proc = subprocess.Popen([sys.executable, "-m", "common.cli", *args], env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=tmp_path, start_new_session=True)
     try:
         output, _ = proc.communicate(timeout=TIMEOUT_S)
     except subprocess.TimeoutExpired:
         kill_process_groups(proc)
-        pytest.fail(f"teleop up did not finish within {TIMEOUT_S} s")
+        pytest.fail(f"teleop {args[0]} did not finish within {TIMEOUT_S} s")
     finally:
         kill_process_groups(proc)
     assert proc.returncode == 0, output[-3000:]
-    return out, output
+    return output
+
+
+def _up(tmp_path: Path, *flags: str) -> tuple[Path, str]:
+    """``teleop up --quiet`` of the shortened scenario with ``flags``: its run folder and
+    what it printed."""
+    out = tmp_path / "run"
+    sets = [x for kv in SETS for x in ("--set", kv)]
+    return out, _teleop(tmp_path, "up", "--out", str(out), "--quiet", *flags, *sets)
 
 
 @pytest.mark.net
