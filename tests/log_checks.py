@@ -39,17 +39,23 @@ def step_backs(path: Path, truncated_ok: bool = False) -> tuple[int, list[tuple[
     return len(msgs), back
 
 
+def channel_validator(validators: dict[int, Any], schema: Any, channel: Any) -> Any:
+    """The jsonschema validator of ``channel``'s schema (itself checked against its
+    metaschema), made once per channel and kept in ``validators``."""
+    v = validators.get(channel.id)
+    if v is None:
+        js = json.loads(schema.data)
+        cls = jsonschema.validators.validator_for(js)
+        cls.check_schema(js)
+        v = validators[channel.id] = cls(js)
+    return v
+
+
 def assert_valid_against_schemas(path: Path) -> int:
     """Every message validates against its channel's jsonschema; the message count."""
     validators: dict[int, Any] = {}
     n = 0
     for schema, channel, m in file_order_messages(path):
-        v = validators.get(channel.id)
-        if v is None:
-            js = json.loads(schema.data)
-            cls = jsonschema.validators.validator_for(js)
-            cls.check_schema(js)
-            v = validators[channel.id] = cls(js)
-        v.validate(json.loads(m.data))
+        channel_validator(validators, schema, channel).validate(json.loads(m.data))
         n += 1
     return n

@@ -8,8 +8,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-import jsonschema
 import pytest
+from log_checks import channel_validator
 from mcap.reader import make_reader
 
 from common.control.arm_model import forward_kinematics
@@ -44,13 +44,7 @@ def test_every_message_validates_against_its_schema(short_run: Path, role: str) 
     for schema, channel, _t, msg in _read(short_run / f"{role}.mcap"):
         assert channel.message_encoding == "json"
         assert schema is not None and schema.encoding == "jsonschema"
-        v = validators.get(channel.id)
-        if v is None:
-            js = json.loads(schema.data)
-            cls = jsonschema.validators.validator_for(js)
-            cls.check_schema(js)
-            v = validators[channel.id] = cls(js)
-        v.validate(msg)
+        channel_validator(validators, schema, channel).validate(msg)
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
     ticks = int(DURATION / 0.001)
     for topic in ("state", "generator", "prediction"):

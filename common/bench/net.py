@@ -51,12 +51,12 @@ from typing import Any
 import numpy as np
 
 from common.logs.live import DEFAULT_RATE_HZ
-from common.logs.mcap_read import read_mcap
+from common.logs.mcap_read import empty_table, read_mcap
 from common.net.zenoh_io import free_port
 from common.realtime.launcher import UpOptions, run_up
 from common.realtime.rate_loop import cpu_times, steal_time_fraction
 from common.review.network import empty_rx, loop_summary, loop_table, rx_summary
-from common.review.run_data import load_run
+from common.review.run_data import LOOP_TABLE, load_run
 
 LOOP_KEYS = ("lateness_p50_us", "lateness_p99_us", "lateness_p999_us", "lateness_max_us",
              "missed_frac")
@@ -80,8 +80,7 @@ def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
     messages: dict[str, Any] = {}
     for role, side in sides.items():
         timing = loop_table(side, role)
-        summ = loop_summary(timing if timing is not None else {"lateness_us": np.zeros(0),
-                                                               "missed": np.zeros(0, bool)})
+        summ = loop_summary(timing if timing is not None else empty_table(LOOP_TABLE))
         loop[role] = {k: summ[k] for k in LOOP_KEYS} | {"missed_ticks": summ["missed_ticks"]}
         rx = side.tables.get(f"/{role}/rx") or empty_rx()
         d = "m2s" if role == "slave" else "s2m"

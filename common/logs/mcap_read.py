@@ -42,7 +42,8 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-__all__ = ["INT_NONE", "McapContents", "McapReadError", "TableSpec", "read_mcap"]
+__all__ = ["INT_NONE", "McapContents", "McapReadError", "TableSpec", "empty_table",
+           "read_mcap"]
 
 #: field -> kind of a topic decoded into columns: ``"f"`` float (null -> NaN), ``"v"``
 #: float vector of one length (rows x length; a scalar is a vector of length 1), ``"i"``
@@ -279,18 +280,25 @@ def _columns(path: Path, topic: str, msgs: list[tuple[int, dict[str, Any]]],
     return out
 
 
+_EMPTY_DTYPES = {"f": np.float64, "v": np.float64, "i": np.int64, "?": bool, "s": np.str_,
+                 "r": np.float64}
+
+
+def empty_table(spec: TableSpec) -> dict[str, np.ndarray]:
+    """A table of ``spec`` with no rows (a topic the file does not have), same dtypes."""
+    out = {"log_time": np.zeros(0, np.int64)}
+    for name, kind in spec.items():
+        out[name] = np.zeros((0, 1) if kind == "v" else 0, _EMPTY_DTYPES[kind])
+        if kind == "r":
+            out[name + "#"] = np.zeros(0, np.int64)
+    return out
+
+
 def _concat(parts: list[dict[str, np.ndarray]], spec: TableSpec) -> dict[str, np.ndarray]:
     """A table's parts joined and put in log-time order (stable: equal times keep
     their file order)."""
     if not parts:
-        empty = {"f": np.float64, "v": np.float64, "i": np.int64, "?": bool, "s": np.str_,
-                 "r": np.float64}
-        out = {"log_time": np.zeros(0, np.int64)}
-        for name, kind in spec.items():
-            out[name] = np.zeros((0, 1) if kind == "v" else 0, empty[kind])
-            if kind == "r":
-                out[name + "#"] = np.zeros(0, np.int64)
-        return out
+        return empty_table(spec)
     table = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     t = table["log_time"]
     if t.size > 1 and bool(np.any(t[1:] < t[:-1])):

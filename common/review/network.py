@@ -92,11 +92,10 @@ def rx_summary(rx: dict[str, np.ndarray], peer_sent: int) -> dict[str, Any]:
 
 def empty_rx() -> dict[str, np.ndarray]:
     """An ``/<role>/rx`` table with no rows (a receiver that logged nothing)."""
+    from common.logs.mcap_read import empty_table
     from common.review.run_data import RX_TABLE
 
-    kinds = {"f": float, "i": np.int64, "?": bool, "s": np.str_}
-    return {"log_time": np.zeros(0, np.int64),
-            **{name: np.zeros(0, kinds[kind]) for name, kind in RX_TABLE.items()}}
+    return empty_table(RX_TABLE)
 
 
 def _sent(side: SideData, window: tuple[float, float]) -> int:
