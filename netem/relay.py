@@ -11,23 +11,28 @@ connect to it. Multicast scouting and gossip are off (:func:`common.net.zenoh_io
 so the two cannot find each other and bypass the relay. Payloads are republished
 unchanged, byte for byte.
 
-Timing. The subscriber callbacks only append ``(payload, t_arrival_ns)`` (CLOCK_REALTIME)
-to a queue and wake the scheduler. The scheduler (the thread calling :meth:`Relay.run`,
-normally the main thread) asks the direction's :class:`~netem.models.LinkModel`
-``decide(t_arrival_s, len(payload))`` where ``t_arrival_s`` is the arrival time since the
-run's common start ``t0_ns`` (``teleop up`` passes it, so time-varying profiles and traces
-line up with lock-step runs; without it, since the relay started), pushes one heap
-entry per copy at ``t_arrival_ns + delay`` and publishes each copy at that time: it
-sleeps until ``spin_us`` (default 100 us) before the release, then spins. The delay is
+Timing. The subscriber callback (a Zenoh receive thread) stamps the arrival
+(CLOCK_REALTIME) and, under the relay's lock, asks the direction's
+:class:`~netem.models.LinkModel` ``decide(t_arrival_s, len(payload))``, where
+``t_arrival_s`` is the arrival time since the run's common start ``t0_ns`` (``teleop up``
+passes it, so time-varying profiles and traces line up with lock-step runs; without it,
+since the relay started), and pushes one heap entry per copy at ``t_arrival_ns + delay``.
+A copy that is already due (a 0 ms delay) is published from the callback at once, as a
+bare republisher would; the others are published by the scheduler (the thread calling
+:meth:`Relay.run`, normally the main thread) at their time: it sleeps until ``spin_us``
+(default 100 us) before the release, then spins, without holding the lock. The delay is
 applied from the relay's arrival time, so a receiver measures transport latency plus
 the configured delay. Loss, duplication and reordering happen exactly as the model says;
-copies due at the same instant leave in the order they were decided.
+copies due at the same instant leave in the order they were decided, and a copy never
+overtakes one that was due before it.
 
 Logging (``out_dir``): ``relay.mcap`` with one JSON message per packet on ``/link/m2s`` and
 ``/link/s2m`` (schema :data:`PACKET_SCHEMA`; log time = first actual release, or arrival
-for a dropped packet) and a final ``/relay/stats`` message (:data:`STATS_SCHEMA`). The
-sequence number and send time are peeked from the msgpack map (keys ``sq`` and ``t``);
-packets that do not decode are counted and still relayed. Payloads over ``max_bytes``
+for a dropped packet; written by the scheduler once the packet's fate is decided, so
+the callbacks, which run above the loops' priority, do no logging) and a final
+``/relay/stats`` message (:data:`STATS_SCHEMA`). The sequence number and send time are
+peeked from the msgpack map (keys ``sq`` and ``t``); packets that do not decode are
+counted and still relayed. Payloads over ``max_bytes``
 (default :data:`MAX_PAYLOAD_BYTES`, 4096) are dropped in the subscriber callback before
 they are copied or decoded, and counted (``oversized`` in the stats).
 :func:`common.review.relay_log.relay_stats` reads the file back; ``python -m
@@ -36,7 +41,10 @@ netem.relay_bench`` measures transport and release error.
 Release error (actual minus intended) is ~3 us at p50; its tail is set by the other
 processes on the machine: p99 140-180 us on a moderately loaded 2-vCPU VM with the
 default scheduler, ~50 us with ``rt_priority`` (SCHED_FIFO) even under heavy load. At
-0 ms delay it measures the hand-off from the callback to the scheduler (~80 us p50).
+0 ms delay it is the callback's own work (the hand-off to the scheduler it replaced
+cost ~80-100 us p50 in ``teleop bench net``). With ``rt_priority`` the Zenoh receive and
+transmit threads run under SCHED_FIFO as well, moved there when the first packet of each
+direction arrives (the transport threads of a connection start with it).
 """
 
 from __future__ import annotations
@@ -56,6 +64,7 @@ from typing import Any
 
 import msgpack
 
+from common.realtime.rate_loop import io_priority, promote_calling_thread, promote_threads
 from common.realtime.sketch import DurationSketch
 from netem.loss import NoLossConfig, RandomLossConfig
 from netem.models import LinkConfig, LinkModel, link_seeds
@@ -181,21 +190,26 @@ def peek_header(payload: bytes) -> tuple[int | None, int | None]:
 
 
 class _Inbox:
-    """Subscriber callback: append ``(payload, t_arrival_ns)`` and wake the scheduler.
+    """Subscriber callback of one direction: stamp the arrival, hand the payload on.
 
     A payload over ``max_bytes`` is neither copied nor queued nor forwarded: it is counted
     (:attr:`oversized`, :attr:`oversized_bytes`) and the callback returns at once, so junk
-    traffic cannot delay the genuine packets queued behind it."""
+    traffic cannot delay the genuine packets queued behind it. The others go to
+    ``on_packet(payload, t_arrival_ns)`` (the relay's :meth:`Relay._on_packet` for this
+    direction); until the relay runs they wait in :attr:`q`."""
 
-    __slots__ = ("count", "max_bytes", "oversized", "oversized_bytes", "q", "wake")
+    __slots__ = ("count", "max_bytes", "on_packet", "oversized", "oversized_bytes", "q")
 
-    def __init__(self, wake: threading.Event, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
+    def __init__(self, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
         self.q: deque[tuple[bytes, int]] = deque()
-        self.wake = wake
+        self.on_packet: Callable[[bytes, int], None] = self._queue
         self.count = 0
         self.max_bytes = max_bytes
         self.oversized = 0
         self.oversized_bytes = 0
+
+    def _queue(self, payload: bytes, arrival_ns: int) -> None:
+        self.q.append((payload, arrival_ns))
 
     def __call__(self, sample: Any) -> None:
         payload = sample.payload
@@ -204,9 +218,8 @@ class _Inbox:
             self.oversized += 1
             self.oversized_bytes += n
             return
-        self.q.append((payload.to_bytes(), time.time_ns()))
         self.count += 1
-        self.wake.set()
+        self.on_packet(payload.to_bytes(), time.time_ns())
 
 
 class _Packet:
@@ -284,10 +297,14 @@ class Relay:
         self.opts = opts
         self._say = out or (lambda s: print(s, flush=True))
         self._wake = threading.Event()
+        self._lock = threading.Lock()  # the heap, the models and the counters
         self._stop = False
         seeds = link_seeds(opts.seed)
         self.dirs = {d: _Dir(d, LinkModel(opts.links[d], seeds[d]),
-                             _Inbox(self._wake, opts.max_bytes)) for d in DIRECTIONS}
+                             _Inbox(opts.max_bytes)) for d in DIRECTIONS}
+        self._promote_on_first: set[str] = set()  # directions whose threads to move to RT
+        # (direction, packet, log time, dropped) of packets to log, oldest first
+        self._to_log: deque[tuple[_Dir, _Packet, int, bool]] = deque()
         self.session: Any = None
         self.log: Any = None
         self.t0_ns = 0
@@ -361,6 +378,7 @@ class Relay:
             ents = [x for d in self.dirs.values() for x in (d.subscriber, d.publisher)]
             close_session(self.session, *ents)
         if self.log is not None:
+            self._write_finished()
             now = time.time_ns()
             for d in self.dirs.values():
                 for pkt in sorted(d.open_packets.values(), key=lambda p: p.index):
@@ -394,7 +412,7 @@ class Relay:
         if not delays:
             d.dropped += 1
             if self.log is not None:
-                self._write_packet(d, pkt, arrival_ns, dropped=True)
+                self._to_log.append((d, pkt, arrival_ns, True))
             return
         if len(delays) > 1:
             d.duplicated += 1
@@ -423,12 +441,26 @@ class Relay:
             "unreleased": pkt.pending,
         })
 
-    def _release_due(self) -> None:
-        """Publish every copy whose release time has come (spinning to the first)."""
+    def _on_packet(self, d: _Dir, payload: bytes, arrival_ns: int) -> None:
+        """A packet of ``d`` arrived (in its Zenoh callback): decide it, publish what is
+        due now, and wake the scheduler if a copy waits for a later time."""
+        with self._lock:
+            self._ingest(d, payload, arrival_ns)
+            heap = self._heap
+            if heap and heap[0][0] <= time.time_ns():
+                self._release_ready()
+            waiting = bool(heap)
+        if waiting:
+            self._wake.set()
+        if d.name in self._promote_on_first:  # the first packet of d under SCHED_FIFO
+            self._promote_on_first.discard(d.name)
+            io = io_priority(self.opts.rt_priority)
+            promote_threads(io)  # the connection's transport threads exist by now
+            promote_calling_thread(io)  # and so does this callback's own thread
+
+    def _release_ready(self) -> None:
+        """Publish every copy whose release time has come (call with the lock held)."""
         heap = self._heap
-        rel = heap[0][0]
-        while time.time_ns() < rel:
-            pass
         done: list[tuple[_Dir, _Packet]] = []
         while heap and heap[0][0] <= time.time_ns():
             rel, _, payload, d, pkt = heapq.heappop(heap)
@@ -443,7 +475,13 @@ class Relay:
         if self.log is not None:
             for d, pkt in done:
                 del d.open_packets[pkt.index]
-                self._write_packet(d, pkt, pkt.actual[0])
+                self._to_log.append((d, pkt, pkt.actual[0], False))
+
+    def _write_finished(self) -> None:
+        """Log the packets whose fate is decided (the scheduler's work, off the callbacks)."""
+        q = self._to_log
+        while q:
+            self._write_packet(*q.popleft())
 
     def run(self) -> dict[str, Any]:
         """Relay until :meth:`stop` or ``duration_s``; close and return :meth:`stats`."""
@@ -461,32 +499,43 @@ class Relay:
             self._say("relay: " + try_realtime(o.rt_priority))
         spin_ns = int(o.spin_us * 1e3)
         t_end = self.t0_ns + int(o.duration_s * 1e9) if o.duration_s else None
-        heap = self._heap
-        inboxes = [(d, d.inbox.q) for d in self.dirs.values()]
-        wake = self._wake
+        heap, lock, wake = self._heap, self._lock, self._wake
         freeze_gc()
+        with lock:  # from now on the callbacks decide and publish; what came before first
+            for d in self.dirs.values():
+                if o.rt_priority:
+                    self._promote_on_first.add(d.name)
+                while d.inbox.q:
+                    self._ingest(d, *d.inbox.q.popleft())
+                d.inbox.on_packet = (lambda payload, t_arr, d=d:
+                                     self._on_packet(d, payload, t_arr))
         t_start = time.monotonic()
         try:
             while not self._stop:
                 wake.clear()
-                for d, q in inboxes:
-                    while q:
-                        payload, t_arr = q.popleft()
-                        self._ingest(d, payload, t_arr)
+                self._write_finished()
+                with lock:
+                    head = heap[0][0] if heap else None
                 now = time.time_ns()
                 if t_end is not None and now >= t_end:
                     break
                 timeout = MAX_WAIT_S
-                if heap:
-                    ahead = heap[0][0] - now
+                if head is not None:
+                    ahead = head - now
                     if ahead <= spin_ns:
-                        self._release_due()
+                        while time.time_ns() < head:  # spin to the release, lock free
+                            pass
+                        with lock:
+                            self._release_ready()
                         continue
                     timeout = min(timeout, (ahead - spin_ns) * 1e-9)
                 if t_end is not None:
                     timeout = min(timeout, max(0.0, (t_end - now) * 1e-9))
                 wake.wait(timeout)
         finally:
+            with lock:  # a packet arriving while the relay closes is not published
+                for d in self.dirs.values():
+                    d.inbox.on_packet = d.inbox._queue
             self.wall_s = time.monotonic() - t_start
             sys.setswitchinterval(old_switch)
             self.close()

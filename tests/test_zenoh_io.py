@@ -204,3 +204,74 @@ def test_unconnected_peers_do_not_find_each_other() -> None:
     finally:
         close_session(b, sub)
         close_session(a)
+
+
+def _fifo_permitted() -> bool:
+    """Whether this process may use SCHED_FIFO (checked on a throw-away thread)."""
+    import threading
+
+    from common.realtime.rate_loop import promote_calling_thread
+
+    ok: list[bool] = []
+    th = threading.Thread(target=lambda: ok.append(promote_calling_thread(1)))
+    th.start()
+    th.join()
+    return bool(ok and ok[0])
+
+
+def test_io_threads_are_promoted_above_the_loop() -> None:
+    """Zenoh's transport threads and the thread running a subscriber callback move to
+    SCHED_FIFO one above the loop (they start under the normal scheduler)."""
+    import os
+
+    from common.realtime.rate_loop import (
+        ZENOH_IO_THREADS,
+        io_priority,
+        promote_calling_thread,
+        promote_threads,
+    )
+
+    if not hasattr(os, "sched_getscheduler") or not _fifo_permitted():
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert io_priority(50) == 51 and io_priority(99) == 99
+    port = free_port()
+    a = open_session(make_config(listen=[ep(port)]))
+    b = open_session(make_config(connect=[ep(port)]))
+    policies: list[int] = []
+    queue = SampleQueue()
+
+    def callback(sample: zenoh.Sample) -> None:
+        queue(sample)
+        policies.append(os.sched_getscheduler(0))  # the callback's own thread
+
+    sub = b.declare_subscriber("test/promote", callback)
+    pub = declare_state_publisher(a, "test/promote")
+    try:
+        assert wait_until(lambda: pub.matching_status.matching, 10.0)
+
+        def io_threads() -> dict[int, int]:
+            out = {}
+            for tid in os.listdir("/proc/self/task"):
+                with open(f"/proc/self/task/{tid}/comm") as f:
+                    if f.read().strip().startswith(ZENOH_IO_THREADS):
+                        out[int(tid)] = os.sched_getscheduler(int(tid))
+            return out
+
+        before = io_threads()
+        assert before and set(before.values()) == {os.SCHED_OTHER}
+        assert promote_threads(io_priority(50)) == len(before)
+        after = io_threads()
+        assert set(after.values()) == {os.SCHED_FIFO}
+        assert {os.sched_getparam(t).sched_priority for t in after} == {51}
+        pub.put(b"first")
+        assert wait_until(lambda: len(policies) == 1)
+        assert policies[0] == os.SCHED_OTHER  # not asked to move yet
+        queue.call_once_in_thread(lambda: promote_calling_thread(51))
+        pub.put(b"second")
+        pub.put(b"third")
+        assert wait_until(lambda: len(policies) == 3)
+        assert policies[1:] == [os.SCHED_FIFO, os.SCHED_FIFO]  # moved on its next call
+        assert [p for p, _ in queue.drain()] == [b"first", b"second", b"third"]
+    finally:
+        close_session(b, sub)
+        close_session(a, pub)

@@ -31,10 +31,11 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
 
 Numbers are reported, never asserted; the machine is shared and noisy, and the same
 configuration varies by a factor of two or more between runs. On the 2-vCPU development
-machine, quiet, with the defaults (SCHED_FIFO 50, 100 us spin): loop p99 185-290 us,
-0.1-0.3 % of ticks caught up late, transport p50 540-640 us and p99 1.9-2.6 ms, relay
-release error p99 220-330 us; without SCHED_FIFO (``--rt-priority 0``) 0.5-0.6 % of ticks
-are late and p99 is 0.5-0.7 ms. See the README's benchmark section.
+machine, quiet, with the defaults (SCHED_FIFO 50 for the loops, 51 for the Zenoh and
+callback threads, 100 us spin), two runs: loop p99 106-203 us, 0.09-0.23 % of ticks
+caught up late, transport p50 550-575 us and p99 1.4-1.5 ms (1.57-1.59 / 2.4-2.6 times
+the floor), relay release error p99 149-157 us; without SCHED_FIFO (``--rt-priority 0``)
+0.5-0.6 % of ticks are late and p99 is 0.5-0.7 ms. See the README's benchmark section.
 """
 
 from __future__ import annotations

@@ -178,6 +178,64 @@ def try_realtime(priority: int = 50) -> str:
     return f"SCHED_FIFO priority {priority} enabled"
 
 
+#: thread names (``/proc/<pid>/task/<tid>/comm``) of Zenoh's transport runtimes: the
+#: receive threads read the sockets, the transmit threads write them
+ZENOH_IO_THREADS = ("rx-", "tx-")
+
+
+def io_priority(loop_priority: int) -> int:
+    """SCHED_FIFO priority of a program's I/O threads: one above its loop's.
+
+    The I/O threads are Zenoh's transport threads and the Python threads that run the
+    subscriber callbacks (zenoh-python runs a callback in a thread of its own). They
+    start under the normal scheduler, and on a 2-core machine where the master and
+    slave loops run SCHED_FIFO a message then waited for a loop to finish its tick or
+    sleep: ``teleop bench net`` measured ~0.2 ms a hop. At the loops' own priority they
+    still wait (SCHED_FIFO does not preempt an equal priority). They run for
+    microseconds per message, so one above the loops costs the loops nothing measurable.
+    """
+    top = os.sched_get_priority_max(os.SCHED_FIFO) if hasattr(os, "SCHED_FIFO") else 99
+    return min(loop_priority + 1, top)
+
+
+def promote_threads(priority: int, prefixes: tuple[str, ...] = ZENOH_IO_THREADS) -> int:
+    """Put this process's threads named ``prefixes*`` under SCHED_FIFO ``priority``.
+
+    :func:`try_realtime` only moves the calling thread; Zenoh's transport threads are
+    started when the session opens or a peer connects. Returns how many threads were
+    moved (0 where not permitted or not Linux); never raises.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return 0
+    moved = 0
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return 0
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+            if name.startswith(prefixes):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+                moved += 1
+        except (OSError, ValueError):
+            continue
+    return moved
+
+
+def promote_calling_thread(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO ``priority`` (a subscriber callback does
+    this on its first call); False where not permitted. Never raises."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        return False
+    return True
+
+
 def reset_scheduler() -> None:
     """Return this process to SCHED_OTHER (undo :func:`try_realtime`)."""
     if hasattr(os, "sched_setscheduler"):

@@ -71,6 +71,9 @@ from common.realtime.program import SideProgram, say
 from common.realtime.rate_loop import (
     RateLoop,
     freeze_gc,
+    io_priority,
+    promote_calling_thread,
+    promote_threads,
     set_timer_slack,
     try_realtime,
 )
@@ -160,6 +163,9 @@ class RealtimeRunner:
         sys.setswitchinterval(1e-4)
         if program.opts.rt_priority:
             say(role, try_realtime(program.opts.rt_priority))
+            io = io_priority(program.opts.rt_priority)  # the I/O threads above the loop
+            promote_threads(io)
+            program.link.queue.call_once_in_thread(lambda: promote_calling_thread(io))
         freeze_gc()
         loop = RateLoop(period_ns=int(round(dt * 1e9)), spin_ns=int(program.opts.spin_us * 1e3),
                         capacity=1)  # its own stats are not used
