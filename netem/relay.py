@@ -11,7 +11,7 @@ connect to it. Multicast scouting and gossip are off (:func:`common.net.zenoh_io
 so the two cannot find each other and bypass the relay. Payloads are republished
 unchanged, byte for byte.
 
-Timing. The subscriber callback (a Zenoh receive thread) stamps the arrival
+Timing. The subscriber callback (a thread zenoh-python runs it in) stamps the arrival
 (CLOCK_REALTIME) and, under the relay's lock, asks the direction's
 :class:`~netem.models.LinkModel` ``decide(t_arrival_s, len(payload))``, where
 ``t_arrival_s`` is the arrival time since the run's common start ``t0_ns`` (``teleop up``
@@ -32,9 +32,9 @@ for a dropped packet; written by the scheduler once the packet's fate is decided
 the callbacks, which run above the loops' priority, do no logging) and a final
 ``/relay/stats`` message (:data:`STATS_SCHEMA`). The sequence number and send time are
 peeked from the msgpack map (keys ``sq`` and ``t``); packets that do not decode are
-counted and still relayed. Payloads over ``max_bytes``
-(default :data:`MAX_PAYLOAD_BYTES`, 4096) are dropped in the subscriber callback before
-they are copied or decoded, and counted (``oversized`` in the stats).
+counted and still relayed. Payloads over ``max_bytes`` (default
+:data:`MAX_PAYLOAD_BYTES`, 4096) are dropped in the subscriber callback before they are
+copied or decoded, and counted (``oversized`` in the stats).
 :func:`common.review.relay_log.relay_stats` reads the file back; ``python -m
 netem.relay_bench`` measures transport and release error.
 
@@ -42,9 +42,14 @@ Release error (actual minus intended) is ~3 us at p50; its tail is set by the ot
 processes on the machine: p99 140-180 us on a moderately loaded 2-vCPU VM with the
 default scheduler, ~50 us with ``rt_priority`` (SCHED_FIFO) even under heavy load. At
 0 ms delay it is the callback's own work (the hand-off to the scheduler it replaced
-cost ~80-100 us p50 in ``teleop bench net``). With ``rt_priority`` the Zenoh receive and
-transmit threads run under SCHED_FIFO as well, moved there when the first packet of each
-direction arrives (the transport threads of a connection start with it).
+cost ~80-100 us p50 in ``teleop bench net``). With ``rt_priority`` each callback's thread
+runs SCHED_FIFO one above the loops (:func:`~common.realtime.rate_loop.io_priority`),
+within a budget of 2000 packets a second per direction
+(:class:`~common.realtime.rate_loop.PriorityBudget`): beyond it the thread runs at the
+loops' own priority, no longer preempting them, and the packets are counted
+(``over_budget``). Zenoh's own transport threads
+stay under the normal scheduler: they reassemble whatever arrives, a 1 MB junk message
+included, before any check of the relay's.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ from typing import Any
 
 import msgpack
 
-from common.realtime.rate_loop import io_priority, promote_calling_thread, promote_threads
+from common.realtime.rate_loop import PriorityBudget, io_priority
 from common.realtime.sketch import DurationSketch
 from netem.loss import NoLossConfig, RandomLossConfig
 from netem.models import LinkConfig, LinkModel, link_seeds
@@ -125,6 +130,8 @@ _DIR_STATS: dict[str, Any] = {
         # null when nothing was released
         **{k: {"type": ["number", "null"]} for k in _RELEASE_ERR},
         "model": _MODEL_STATS,
+        "over_budget": {"type": "integer", "description": "packets handled at the loops' "
+                        "priority, not above it: beyond the callback's budget"},
     },
     "required": [*_COUNTERS, *_RELEASE_ERR, "model"],
 }
@@ -256,6 +263,7 @@ class _Dir:
     delivered: int = 0
     errors: DurationSketch = field(default_factory=DurationSketch)  # release errors
     open_packets: dict[int, _Packet] = field(default_factory=dict)
+    budget: PriorityBudget | None = None  # the callback thread's SCHED_FIFO budget
 
 
 @dataclass
@@ -302,7 +310,6 @@ class Relay:
         seeds = link_seeds(opts.seed)
         self.dirs = {d: _Dir(d, LinkModel(opts.links[d], seeds[d]),
                              _Inbox(opts.max_bytes)) for d in DIRECTIONS}
-        self._promote_on_first: set[str] = set()  # directions whose threads to move to RT
         # (direction, packet, log time, dropped) of packets to log, oldest first
         self._to_log: deque[tuple[_Dir, _Packet, int, bool]] = deque()
         self.session: Any = None
@@ -398,6 +405,7 @@ class Relay:
                            "oversized_bytes": d.inbox.oversized_bytes,
                            "dropped": d.dropped, "duplicated": d.duplicated,
                            "delivered": d.delivered, "unreleased": unreleased,
+                           "over_budget": d.budget.over if d.budget is not None else 0,
                            **_percentiles_us(d.errors), "model": d.model.stats}
         return out
 
@@ -444,6 +452,8 @@ class Relay:
     def _on_packet(self, d: _Dir, payload: bytes, arrival_ns: int) -> None:
         """A packet of ``d`` arrived (in its Zenoh callback): decide it, publish what is
         due now, and wake the scheduler if a copy waits for a later time."""
+        if d.budget is not None:  # real-time priority for this thread, within budget
+            d.budget.charge(arrival_ns)
         with self._lock:
             self._ingest(d, payload, arrival_ns)
             heap = self._heap
@@ -452,11 +462,6 @@ class Relay:
             waiting = bool(heap)
         if waiting:
             self._wake.set()
-        if d.name in self._promote_on_first:  # the first packet of d under SCHED_FIFO
-            self._promote_on_first.discard(d.name)
-            io = io_priority(self.opts.rt_priority)
-            promote_threads(io)  # the connection's transport threads exist by now
-            promote_calling_thread(io)  # and so does this callback's own thread
 
     def _release_ready(self) -> None:
         """Publish every copy whose release time has come (call with the lock held)."""
@@ -503,8 +508,8 @@ class Relay:
         freeze_gc()
         with lock:  # from now on the callbacks decide and publish; what came before first
             for d in self.dirs.values():
-                if o.rt_priority:
-                    self._promote_on_first.add(d.name)
+                if o.rt_priority:  # the callback runs above the loops, within budget
+                    d.budget = PriorityBudget(io_priority(o.rt_priority), o.rt_priority)
                 while d.inbox.q:
                     self._ingest(d, *d.inbox.q.popleft())
                 d.inbox.on_packet = (lambda payload, t_arr, d=d:

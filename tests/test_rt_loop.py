@@ -181,3 +181,49 @@ def test_steal_time_fraction(tmp_path) -> None:
             pass
         real = steal_time_fraction(start)
         assert real is not None and 0.0 <= real < 1.0
+
+
+def _in_thread(fn):
+    """Run ``fn`` in a fresh thread (its scheduling changes die with it); its result."""
+    import threading
+
+    out: list = []
+    th = threading.Thread(target=lambda: out.append(fn()))
+    th.start()
+    th.join()
+    return out[0]
+
+
+def test_priority_budget_moves_the_thread_and_bounds_a_flood() -> None:
+    """One message a ms keeps the thread one above the loops; a burst beyond the bucket
+    moves it to the loops' own priority, counted, until tokens are back."""
+    from common.realtime.rate_loop import PriorityBudget, io_priority
+
+    assert io_priority(50) == 51 and io_priority(99) == 99
+
+    def scenario() -> dict:
+        b = PriorityBudget(11, fallback_priority=10, rate_hz=1000.0, burst=5.0)
+        t, seen = 1_000_000_000, {}
+
+        def state() -> tuple:
+            return (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, b.over,
+                    b.high)
+
+        for _ in range(50):  # genuine traffic: one message a ms
+            t += 1_000_000
+            b.charge(t)
+        seen["steady"] = state()
+        for _ in range(100):  # a flood, all at once: 4 tokens left, then over budget
+            b.charge(t)
+        seen["flood"] = state()
+        b.charge(t + 10_000_000)  # quiet for 10 ms: the bucket is full again
+        seen["after"] = state()
+        return seen
+
+    seen = _in_thread(scenario)
+    assert [seen[k][2] for k in ("steady", "flood", "after")] == [0, 96, 96]
+    if not seen["steady"][3]:
+        pytest.skip("SCHED_FIFO not permitted here: counts checked, priorities not")
+    assert seen["steady"][:2] == (os.SCHED_FIFO, 11)
+    assert seen["flood"][:2] == (os.SCHED_FIFO, 10) and not seen["flood"][3]
+    assert seen["after"][:2] == (os.SCHED_FIFO, 11) and seen["after"][3]

@@ -206,72 +206,36 @@ def test_unconnected_peers_do_not_find_each_other() -> None:
         close_session(a)
 
 
-def _fifo_permitted() -> bool:
-    """Whether this process may use SCHED_FIFO (checked on a throw-away thread)."""
-    import threading
-
-    from common.realtime.rate_loop import promote_calling_thread
-
-    ok: list[bool] = []
-    th = threading.Thread(target=lambda: ok.append(promote_calling_thread(1)))
-    th.start()
-    th.join()
-    return bool(ok and ok[0])
-
-
-def test_io_threads_are_promoted_above_the_loop() -> None:
-    """Zenoh's transport threads and the thread running a subscriber callback move to
-    SCHED_FIFO one above the loop (they start under the normal scheduler)."""
+def test_callback_thread_runs_within_its_priority_budget() -> None:
+    """SampleQueue.charge runs in the callback's own thread: with a PriorityBudget that
+    thread is SCHED_FIFO one above the loop (where permitted), the samples unchanged."""
     import os
 
-    from common.realtime.rate_loop import (
-        ZENOH_IO_THREADS,
-        io_priority,
-        promote_calling_thread,
-        promote_threads,
-    )
+    from common.realtime.rate_loop import PriorityBudget
 
-    if not hasattr(os, "sched_getscheduler") or not _fifo_permitted():
-        pytest.skip("SCHED_FIFO not permitted here")
-    assert io_priority(50) == 51 and io_priority(99) == 99
     port = free_port()
     a = open_session(make_config(listen=[ep(port)]))
     b = open_session(make_config(connect=[ep(port)]))
-    policies: list[int] = []
-    queue = SampleQueue()
+    queue, policies = SampleQueue(), []
+    budget = PriorityBudget(51, fallback_priority=50)
 
-    def callback(sample: zenoh.Sample) -> None:
-        queue(sample)
-        policies.append(os.sched_getscheduler(0))  # the callback's own thread
+    def charge(t_ns: int) -> None:
+        budget.charge(t_ns)
+        policies.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
 
-    sub = b.declare_subscriber("test/promote", callback)
-    pub = declare_state_publisher(a, "test/promote")
+    queue.charge = charge
+    sub = b.declare_subscriber("test/budget", queue)
+    pub = declare_state_publisher(a, "test/budget")
     try:
         assert wait_until(lambda: pub.matching_status.matching, 10.0)
-
-        def io_threads() -> dict[int, int]:
-            out = {}
-            for tid in os.listdir("/proc/self/task"):
-                with open(f"/proc/self/task/{tid}/comm") as f:
-                    if f.read().strip().startswith(ZENOH_IO_THREADS):
-                        out[int(tid)] = os.sched_getscheduler(int(tid))
-            return out
-
-        before = io_threads()
-        assert before and set(before.values()) == {os.SCHED_OTHER}
-        assert promote_threads(io_priority(50)) == len(before)
-        after = io_threads()
-        assert set(after.values()) == {os.SCHED_FIFO}
-        assert {os.sched_getparam(t).sched_priority for t in after} == {51}
-        pub.put(b"first")
-        assert wait_until(lambda: len(policies) == 1)
-        assert policies[0] == os.SCHED_OTHER  # not asked to move yet
-        queue.call_once_in_thread(lambda: promote_calling_thread(51))
-        pub.put(b"second")
-        pub.put(b"third")
-        assert wait_until(lambda: len(policies) == 3)
-        assert policies[1:] == [os.SCHED_FIFO, os.SCHED_FIFO]  # moved on its next call
-        assert [p for p, _ in queue.drain()] == [b"first", b"second", b"third"]
+        for i in range(3):
+            pub.put(b"sample %d" % i)
+        assert wait_until(lambda: queue.count == 3)
+        assert [p for p, _ in queue.drain()] == [b"sample 0", b"sample 1", b"sample 2"]
+        assert len(policies) == 3 and budget.over == 0
+        if not budget.high:
+            pytest.skip("SCHED_FIFO not permitted here")
+        assert policies == [(os.SCHED_FIFO, 51)] * 3
     finally:
         close_session(b, sub)
         close_session(a, pub)

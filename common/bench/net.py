@@ -18,8 +18,9 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
   before and after the programs run (while they are not running), best of the two;
 * ``stages``: where the transport time goes, per message matched by sequence number
   in the relay's and the receivers' logs: ``hop1`` (sender's stamp before ``put`` ->
-  the relay's subscriber callback), ``relay`` (that callback -> the relay's release
-  thread publishes it: queue, wake-up, scheduling, spin), ``hop2`` (relay publish ->
+  the relay's subscriber callback), ``relay`` (that callback -> the copy is published:
+  the link model's decision, and at 0 ms the publish from the callback itself; a
+  delayed copy waits for the scheduler thread's sleep and spin), ``hop2`` (relay publish ->
   the receiver's callback) and ``drain`` (receiver's callback -> the start of the
   receiver's next 1 ms tick, which reads it: not part of the transport figure, but
   the control sees the sample only then); p50/p99 in us;
@@ -31,11 +32,12 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
 
 Numbers are reported, never asserted; the machine is shared and noisy, and the same
 configuration varies by a factor of two or more between runs. On the 2-vCPU development
-machine, quiet, with the defaults (SCHED_FIFO 50 for the loops, 51 for the Zenoh and
-callback threads, 100 us spin), two runs: loop p99 106-203 us, 0.09-0.23 % of ticks
-caught up late, transport p50 550-575 us and p99 1.4-1.5 ms (1.57-1.59 / 2.4-2.6 times
-the floor), relay release error p99 149-157 us; without SCHED_FIFO (``--rt-priority 0``)
-0.5-0.6 % of ticks are late and p99 is 0.5-0.7 ms. See the README's benchmark section.
+machine, quiet, with the defaults (SCHED_FIFO 50 for the loops, 51 for the subscriber
+callbacks within their budget, 100 us spin), three runs: loop p99 163-239 us,
+0.12-0.25 % of ticks caught up late, transport p50 551-590 us and p99 1.7-2.3 ms
+(1.53-1.68 / 2.0-3.1 times the floor), relay release error p99 143-186 us; without
+SCHED_FIFO (``--rt-priority 0``) 0.5-0.6 % of ticks are late and p99 is 0.5-0.7 ms. See
+the README's benchmark section.
 """
 
 from __future__ import annotations

@@ -156,11 +156,12 @@ class SampleQueue:
     appends. Beyond ``maxlen`` pending samples the oldest are dropped (counted). A payload
     longer than ``max_bytes`` is not copied: :data:`OVERSIZED` takes its place (counted in
     :attr:`oversized`), so big junk costs the loop nothing but a length check.
-    :meth:`call_once_in_thread` runs a function once in the thread that runs the callback
-    (the real-time runner moves that thread to SCHED_FIFO this way).
+    :attr:`charge`, when set, is called with each arrival's time in the thread that runs
+    the callback (the real-time runner's :class:`~common.realtime.rate_loop.PriorityBudget`
+    moves that thread above the loop this way).
     """
 
-    __slots__ = ("_once", "_q", "count", "drained", "max_bytes", "oversized")
+    __slots__ = ("_q", "charge", "count", "drained", "max_bytes", "oversized")
 
     def __init__(self, maxlen: int = 4096, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
         self._q: deque[tuple[bytes, int]] = deque(maxlen=maxlen)
@@ -168,14 +169,12 @@ class SampleQueue:
         self.drained = 0
         self.oversized = 0
         self.max_bytes = max_bytes
-        self._once: Callable[[], object] | None = None
-
-    def call_once_in_thread(self, fn: Callable[[], object]) -> None:
-        """Call ``fn()`` at the callback's next call, from the thread running it."""
-        self._once = fn
+        self.charge: Callable[[int], object] | None = None
 
     def __call__(self, sample: zenoh.Sample) -> None:
         t_recv = time.time_ns()
+        if self.charge is not None:
+            self.charge(t_recv)
         payload = sample.payload
         if len(payload) > self.max_bytes:
             self._q.append((OVERSIZED, t_recv))
@@ -183,9 +182,6 @@ class SampleQueue:
         else:
             self._q.append((payload.to_bytes(), t_recv))
         self.count += 1
-        if self._once is not None:
-            fn, self._once = self._once, None
-            fn()
 
     def __len__(self) -> int:
         return len(self._q)

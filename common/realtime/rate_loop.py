@@ -178,55 +178,27 @@ def try_realtime(priority: int = 50) -> str:
     return f"SCHED_FIFO priority {priority} enabled"
 
 
-#: thread names (``/proc/<pid>/task/<tid>/comm``) of Zenoh's transport runtimes: the
-#: receive threads read the sockets, the transmit threads write them
-ZENOH_IO_THREADS = ("rx-", "tx-")
-
-
 def io_priority(loop_priority: int) -> int:
-    """SCHED_FIFO priority of a program's I/O threads: one above its loop's.
+    """SCHED_FIFO priority of a program's subscriber-callback threads: one above its loop's.
 
-    The I/O threads are Zenoh's transport threads and the Python threads that run the
-    subscriber callbacks (zenoh-python runs a callback in a thread of its own). They
-    start under the normal scheduler, and on a 2-core machine where the master and
-    slave loops run SCHED_FIFO a message then waited for a loop to finish its tick or
-    sleep: ``teleop bench net`` measured ~0.2 ms a hop. At the loops' own priority they
-    still wait (SCHED_FIFO does not preempt an equal priority). They run for
-    microseconds per message, so one above the loops costs the loops nothing measurable.
+    zenoh-python runs a subscriber callback in a Python thread of its own, started under
+    the normal scheduler. On a 2-core machine where the master and slave loops run
+    SCHED_FIFO, a message then waited in that thread for a loop to finish its tick or
+    sleep (``teleop bench net``: the relay's hand-off and both hops). At the loops' own
+    priority it would still wait (SCHED_FIFO does not preempt an equal priority). A
+    callback runs for microseconds, and :class:`PriorityBudget` bounds how many run at
+    this priority. Zenoh's transport threads (``rx-*``, ``tx-*``) are left under the
+    normal scheduler on purpose: they reassemble whatever arrives, a 1 MB junk message
+    included, before any check of ours, so above the loops they would give a flood CPU
+    time ahead of the control (moving them too measured transport p50 ~6 % lower).
     """
     top = os.sched_get_priority_max(os.SCHED_FIFO) if hasattr(os, "SCHED_FIFO") else 99
     return min(loop_priority + 1, top)
 
 
-def promote_threads(priority: int, prefixes: tuple[str, ...] = ZENOH_IO_THREADS) -> int:
-    """Put this process's threads named ``prefixes*`` under SCHED_FIFO ``priority``.
-
-    :func:`try_realtime` only moves the calling thread; Zenoh's transport threads are
-    started when the session opens or a peer connects. Returns how many threads were
-    moved (0 where not permitted or not Linux); never raises.
-    """
-    if not hasattr(os, "sched_setscheduler"):
-        return 0
-    moved = 0
-    try:
-        tids = os.listdir("/proc/self/task")
-    except OSError:
-        return 0
-    for tid in tids:
-        try:
-            with open(f"/proc/self/task/{tid}/comm") as f:
-                name = f.read().strip()
-            if name.startswith(prefixes):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-                moved += 1
-        except (OSError, ValueError):
-            continue
-    return moved
-
-
 def promote_calling_thread(priority: int) -> bool:
-    """Put the calling thread under SCHED_FIFO ``priority`` (a subscriber callback does
-    this on its first call); False where not permitted. Never raises."""
+    """Put the calling thread under SCHED_FIFO ``priority``; False where not permitted.
+    Never raises."""
     if not hasattr(os, "sched_setscheduler"):
         return False
     try:
@@ -234,6 +206,53 @@ def promote_calling_thread(priority: int) -> bool:
     except OSError:
         return False
     return True
+
+
+class PriorityBudget:
+    """SCHED_FIFO one above the loops for a subscriber callback's thread, within a budget.
+
+    :meth:`charge` is called by the callback once per message, in its own thread. A
+    token bucket (``rate_hz`` tokens a second, at most ``burst``) pays for each message;
+    while tokens last the thread runs at ``priority`` (above the loops,
+    :func:`io_priority`); a message that finds the bucket empty moves it to
+    ``fallback_priority`` (the loops' own priority: it no longer preempts them, and
+    the genuine messages queued behind the flood in the same thread still go ahead of
+    everything under the normal scheduler) until tokens are back. Genuine traffic (one
+    message a tick) never runs out, and a flood gets at most ``rate_hz`` messages a
+    second ahead of the control loops. ``over`` counts the messages handled at the
+    fallback priority.
+    """
+
+    __slots__ = ("burst", "fallback", "high", "over", "priority", "rate_per_ns", "t_ns",
+                 "tokens")
+
+    def __init__(self, priority: int, fallback_priority: int, rate_hz: float = 2000.0,
+                 burst: float = 20.0) -> None:
+        self.priority = priority
+        self.fallback = fallback_priority
+        self.rate_per_ns = rate_hz * 1e-9
+        self.burst = burst
+        self.tokens = burst
+        self.t_ns = 0
+        self.high = False
+        self.over = 0
+
+    def charge(self, now_ns: int) -> None:
+        """Pay for one message arriving at ``now_ns`` (CLOCK_REALTIME or MONOTONIC ns)."""
+        tokens = self.burst
+        if self.t_ns:
+            tokens = min(tokens, self.tokens + (now_ns - self.t_ns) * self.rate_per_ns)
+        self.t_ns = now_ns
+        if tokens >= 1.0:
+            self.tokens = tokens - 1.0
+            if not self.high:
+                self.high = promote_calling_thread(self.priority)
+        else:
+            self.tokens = tokens
+            self.over += 1
+            if self.high:
+                promote_calling_thread(self.fallback)
+                self.high = False
 
 
 def reset_scheduler() -> None:

@@ -69,11 +69,10 @@ from common.net.rx_filter import RxFilter
 from common.net.wire import StateMsg, encode
 from common.realtime.program import SideProgram, say
 from common.realtime.rate_loop import (
+    PriorityBudget,
     RateLoop,
     freeze_gc,
     io_priority,
-    promote_calling_thread,
-    promote_threads,
     set_timer_slack,
     try_realtime,
 )
@@ -163,9 +162,10 @@ class RealtimeRunner:
         sys.setswitchinterval(1e-4)
         if program.opts.rt_priority:
             say(role, try_realtime(program.opts.rt_priority))
-            io = io_priority(program.opts.rt_priority)  # the I/O threads above the loop
-            promote_threads(io)
-            program.link.queue.call_once_in_thread(lambda: promote_calling_thread(io))
+            # the subscriber callback's thread above the loop, within a budget
+            prio = program.opts.rt_priority
+            budget = PriorityBudget(io_priority(prio), fallback_priority=prio)
+            program.link.queue.charge = budget.charge
         freeze_gc()
         loop = RateLoop(period_ns=int(round(dt * 1e9)), spin_ns=int(program.opts.spin_us * 1e3),
                         capacity=1)  # its own stats are not used
