@@ -33,9 +33,9 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
 Numbers are reported, never asserted; the machine is shared and noisy, and the same
 configuration varies by a factor of two or more between runs. On the 2-vCPU development
 machine, quiet, with the defaults (SCHED_FIFO 50 for the loops, 51 for the subscriber
-callbacks within their budget, 100 us spin), three runs: loop p99 163-239 us,
-0.12-0.25 % of ticks caught up late, transport p50 551-590 us and p99 1.7-2.3 ms
-(1.53-1.68 / 2.0-3.1 times the floor), relay release error p99 143-186 us; without
+callbacks within their budget, 100 us spin), eight runs: loop p99 163-450 us,
+0.08-0.55 % of ticks caught up late, transport p50 551-676 us and p99 1.7-2.4 ms
+(1.53-1.82 / 2.0-3.8 times the floor), relay release error p99 143-216 us; without
 SCHED_FIFO (``--rt-priority 0``) 0.5-0.6 % of ticks are late and p99 is 0.5-0.7 ms. See
 the README's benchmark section.
 """
