@@ -55,6 +55,7 @@ included, before any check of the relay's.
 from __future__ import annotations
 
 import contextlib
+import functools
 import heapq
 import itertools
 import signal
@@ -69,7 +70,7 @@ from typing import Any
 
 import msgpack
 
-from common.realtime.rate_loop import PriorityBudget, io_priority
+from common.realtime.rate_loop import PriorityBudget
 from common.realtime.sketch import DurationSketch
 from netem.loss import NoLossConfig, RandomLossConfig
 from netem.models import LinkConfig, LinkModel, link_seeds
@@ -456,17 +457,15 @@ class Relay:
             d.budget.charge(arrival_ns)
         with self._lock:
             self._ingest(d, payload, arrival_ns)
-            heap = self._heap
-            if heap and heap[0][0] <= time.time_ns():
-                self._release_ready()
-            waiting = bool(heap)
+            self._release_ready()
+            waiting = bool(self._heap)
         if waiting:
             self._wake.set()
 
     def _release_ready(self) -> None:
         """Publish every copy whose release time has come (call with the lock held)."""
         heap = self._heap
-        done: list[tuple[_Dir, _Packet]] = []
+        log_on = self.log is not None
         while heap and heap[0][0] <= time.time_ns():
             rel, _, payload, d, pkt = heapq.heappop(heap)
             t = time.time_ns()
@@ -475,10 +474,7 @@ class Relay:
             d.errors.record(t - rel)
             pkt.actual.append(t)
             pkt.pending -= 1
-            if pkt.pending == 0:
-                done.append((d, pkt))
-        if self.log is not None:
-            for d, pkt in done:
+            if pkt.pending == 0 and log_on:  # its last copy: logged by the scheduler
                 del d.open_packets[pkt.index]
                 self._to_log.append((d, pkt, pkt.actual[0], False))
 
@@ -509,11 +505,10 @@ class Relay:
         with lock:  # from now on the callbacks decide and publish; what came before first
             for d in self.dirs.values():
                 if o.rt_priority:  # the callback runs above the loops, within budget
-                    d.budget = PriorityBudget(io_priority(o.rt_priority), o.rt_priority)
+                    d.budget = PriorityBudget(o.rt_priority)
                 while d.inbox.q:
                     self._ingest(d, *d.inbox.q.popleft())
-                d.inbox.on_packet = (lambda payload, t_arr, d=d:
-                                     self._on_packet(d, payload, t_arr))
+                d.inbox.on_packet = functools.partial(self._on_packet, d)
         t_start = time.monotonic()
         try:
             while not self._stop:

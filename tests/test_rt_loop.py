@@ -202,7 +202,7 @@ def test_priority_budget_moves_the_thread_and_bounds_a_flood() -> None:
     assert io_priority(50) == 51 and io_priority(99) == 99
 
     def scenario() -> dict:
-        b = PriorityBudget(11, fallback_priority=10, rate_hz=1000.0, burst=5.0)
+        b = PriorityBudget(10, rate_hz=1000.0, burst=5.0)
         t, seen = 1_000_000_000, {}
 
         def state() -> tuple:

@@ -217,7 +217,7 @@ def test_callback_thread_runs_within_its_priority_budget() -> None:
     a = open_session(make_config(listen=[ep(port)]))
     b = open_session(make_config(connect=[ep(port)]))
     queue, policies = SampleQueue(), []
-    budget = PriorityBudget(51, fallback_priority=50)
+    budget = PriorityBudget(50)
 
     def charge(t_ns: int) -> None:
         budget.charge(t_ns)

@@ -213,23 +213,22 @@ class PriorityBudget:
 
     :meth:`charge` is called by the callback once per message, in its own thread. A
     token bucket (``rate_hz`` tokens a second, at most ``burst``) pays for each message;
-    while tokens last the thread runs at ``priority`` (above the loops,
-    :func:`io_priority`); a message that finds the bucket empty moves it to
-    ``fallback_priority`` (the loops' own priority: it no longer preempts them, and
-    the genuine messages queued behind the flood in the same thread still go ahead of
-    everything under the normal scheduler) until tokens are back. Genuine traffic (one
-    message a tick) never runs out, and a flood gets at most ``rate_hz`` messages a
-    second ahead of the control loops. ``over`` counts the messages handled at the
-    fallback priority.
+    while tokens last the thread runs at :func:`io_priority` of ``loop_priority``, above
+    the loops; a message that finds the bucket empty moves it to ``loop_priority``
+    itself (it no longer preempts the loops, and the genuine messages queued behind the
+    flood in the same thread still go ahead of everything under the normal scheduler)
+    until tokens are back. Genuine traffic (one message a tick) never runs out, and a
+    flood gets at most ``rate_hz`` messages a second ahead of the control loops.
+    ``over`` counts the messages handled at the loops' priority.
     """
 
     __slots__ = ("burst", "fallback", "high", "over", "priority", "rate_per_ns", "t_ns",
                  "tokens")
 
-    def __init__(self, priority: int, fallback_priority: int, rate_hz: float = 2000.0,
+    def __init__(self, loop_priority: int, rate_hz: float = 2000.0,
                  burst: float = 20.0) -> None:
-        self.priority = priority
-        self.fallback = fallback_priority
+        self.priority = io_priority(loop_priority)
+        self.fallback = loop_priority
         self.rate_per_ns = rate_hz * 1e-9
         self.burst = burst
         self.tokens = burst

@@ -72,7 +72,6 @@ from common.realtime.rate_loop import (
     PriorityBudget,
     RateLoop,
     freeze_gc,
-    io_priority,
     set_timer_slack,
     try_realtime,
 )
@@ -163,9 +162,7 @@ class RealtimeRunner:
         if program.opts.rt_priority:
             say(role, try_realtime(program.opts.rt_priority))
             # the subscriber callback's thread above the loop, within a budget
-            prio = program.opts.rt_priority
-            budget = PriorityBudget(io_priority(prio), fallback_priority=prio)
-            program.link.queue.charge = budget.charge
+            program.link.queue.charge = PriorityBudget(program.opts.rt_priority).charge
         freeze_gc()
         loop = RateLoop(period_ns=int(round(dt * 1e9)), spin_ns=int(program.opts.spin_us * 1e3),
                         capacity=1)  # its own stats are not used
