@@ -5,3 +5,5 @@
 - :mod:`master_app.program`: the real-time program (``teleop master``,
   ``python -m master_app``).
 """
+
+import common  # noqa: F401,E402 -- selects the build of the hot path before .side loads

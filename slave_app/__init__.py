@@ -5,3 +5,5 @@
 - :mod:`slave_app.program`: the real-time program (``teleop slave``,
   ``python -m slave_app``).
 """
+
+import common  # noqa: F401,E402 -- selects the build of the hot path before .side loads

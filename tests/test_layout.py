@@ -20,6 +20,7 @@ PACKAGES = ("common", "master_app", "slave_app", "netem")
 LAYERS: tuple[tuple[str, str], ...] = (
     ("common.errors", "foundation"),
     ("common.registry", "foundation"),
+    ("common.compiled", "foundation"),
     ("common.control", "control"),
     ("netem.relay", "programs"),
     ("netem.relay_cli", "programs"),
@@ -214,6 +215,7 @@ def test_the_checker_sees_a_violation(tmp_path: Path) -> None:
 
 def test_common_keeps_only_a_small_top_level() -> None:
     """Besides the sub-packages, common/ holds the CLI, the scenario loader, the lock-step
-    engine and the two foundation modules (errors, registry): see the README's layout."""
+    engine and the three foundation modules (errors, registry, compiled): see the README's
+    layout."""
     top = sorted(p.stem for p in (ROOT / "common").glob("*.py") if p.stem != "__init__")
-    assert top == ["cli", "errors", "lockstep", "registry", "scenario"]
+    assert top == ["cli", "compiled", "errors", "lockstep", "registry", "scenario"]

@@ -83,9 +83,12 @@ def bench_sim(scenario: str = "paper-sim", predictor: str = "proposed",
 
 
 def machine_info() -> dict[str, Any]:
-    """What the figures were measured on (quote ratios; absolute times move)."""
+    """What the figures were measured on (quote ratios; absolute times move), and which
+    build of the hot path ran (compiled or the pure-Python sources, :mod:`common.compiled`)."""
+    from common.compiled import build_info
+
     return {"python": platform.python_version(), "machine": platform.machine(),
-            "cpus": os.cpu_count() or 0, "load_avg_1min": os.getloadavg()[0]}
+            "cpus": os.cpu_count() or 0, "load_avg_1min": os.getloadavg()[0], **build_info()}
 
 
 def _fmt(value: Any) -> str:

@@ -20,6 +20,7 @@ proposed predictor's error vanish exactly (eq. 19) once the force is constant.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from common.control.params import ControlParams
@@ -69,15 +70,24 @@ class TrajectoryGenerator:
         self.r = [float(qd0[j]) + self.lam[j] * self.q_d[j] for j in range(self.n)]
         self._w = [0.0] * self.n
         self.qd_d = [float(v) for v in qd0]
-        if self.n == 2:  # the planar arm: the loops unrolled, same operations
+        self._two = self.n == 2  # the planar arm: the loops unrolled, same operations
+        if self._two:
             (self._e0, self._phi0, self._bw0, self._br0), \
                 (self._e1, self._phi1, self._bw1, self._br1) = self.coef
             self._omp0, self._omp1 = 1.0 - self._phi0, 1.0 - self._phi1
-            self.output = self._output2  # type: ignore[method-assign]
-            self.advance = self._advance2  # type: ignore[method-assign]
+
+    def tick_methods(self) -> tuple[Callable[[list[float], list[float]], GeneratorOutput],
+                                    Callable[[], None]]:
+        """``(output, advance)`` as the node binds them once: the two-joint versions
+        themselves where they apply, so the node's calls skip the dispatch."""
+        if self._two:
+            return self._output2, self._advance2
+        return self.output, self.advance
 
     def output(self, u: list[float], f: list[float]) -> GeneratorOutput:
         """Reference at tick k for prediction ``u`` and force term ``f`` (see module doc)."""
+        if self._two:
+            return self._output2(u, f)
         qd_d, r, k, mbar, lam = self.qd_d, self.r, self.k, self.mbar, self.lam
         qdd_d = []
         w = []
@@ -90,6 +100,9 @@ class TrajectoryGenerator:
 
     def advance(self) -> None:
         """Exact zero-order-hold step to k+1 with the inputs of the last ``output``."""
+        if self._two:
+            self._advance2()
+            return
         q_new, r_new, qd_new = [], [], []
         for j in range(self.n):
             e_l, phi, b_w, b_r = self.coef[j]

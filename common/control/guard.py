@@ -24,11 +24,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 GUARD_KEYS = {"enabled", "max_horizon_ms", "ramp_ms"}
 HORIZON_FACTOR = 4.0  # default horizon: this multiple of the nominal delay ...
 HORIZON_FLOOR_MS = 200.0  # ... but at least this
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass: its checks name the key
 @dataclass(frozen=True)
 class GuardConfig:
     """``[guard]``: on by default."""
@@ -38,15 +41,17 @@ class GuardConfig:
     ramp_ms: float = 100.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ValueError(f"enabled must be true or false, got {self.enabled!r}")
-        h = self.max_horizon_ms
+        # the values as given, read untyped: in the compiled build (common.compiled) a
+        # typed read of a wrong value would raise a TypeError that does not name the key
+        given = vars(self)
+        enabled, h, ramp = given["enabled"], given["max_horizon_ms"], given["ramp_ms"]
+        if not isinstance(enabled, bool):
+            raise ValueError(f"enabled must be true or false, got {enabled!r}")
         if h is not None and (not isinstance(h, int | float) or isinstance(h, bool)
                               or not 0 <= h <= 600_000):
             raise ValueError(f"max_horizon_ms must be a number in [0, 600000] ms, got {h!r}")
-        if (not isinstance(self.ramp_ms, int | float) or isinstance(self.ramp_ms, bool)
-                or not 0 <= self.ramp_ms <= 60_000):
-            raise ValueError(f"ramp_ms must be a number in [0, 60000] ms, got {self.ramp_ms!r}")
+        if not isinstance(ramp, int | float) or isinstance(ramp, bool) or not 0 <= ramp <= 60_000:
+            raise ValueError(f"ramp_ms must be a number in [0, 60000] ms, got {ramp!r}")
 
     @classmethod
     def from_dict(cls, d: dict | None) -> GuardConfig:

@@ -25,6 +25,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 #: Default actuator torque limit per joint [N m]: about twice paper-contact's peak.
 DEFAULT_TAU_MAX = (20.0, 10.0)
 #: Default joint speed limit [rad/s]: ten times the paper scenarios' peak speed.
@@ -54,6 +56,7 @@ def _positive_vector(name: str, value: object, n: int) -> tuple[float, ...]:
     return tuple(out)
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass: its checks name the key
 @dataclass(frozen=True)
 class Limits:
     """Per-joint limits (see the module doc); every entry positive and finite."""

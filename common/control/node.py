@@ -23,6 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from mypy_extensions import mypyc_attr
+
 from common.control.adaptive import AdaptiveImpedanceController
 from common.control.arm_model import Theta
 from common.control.generator import TrajectoryGenerator
@@ -33,6 +35,7 @@ from common.control.predictors import PredictorConfig, make_predictor
 ROLES = ("master", "slave")
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass: its checks name the key
 @dataclass(frozen=True)
 class NodeConfig:
     role: str
@@ -102,6 +105,7 @@ class TickRecord(NamedTuple):
     theta_hat: list[float]
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed in plain Python
 class TeleopNode:
     """Master or slave side of the predictive bilateral teleoperator."""
 
@@ -129,9 +133,9 @@ class TeleopNode:
         self._peer_seen: PeerSample | None = None  # the sample _peer_f was computed for
         self._peer_f = self._zero
         # the parts' methods, bound once (finish_tick runs twice per 1 ms tick)
-        self._predict, self._commit = self.predictor.predict, self.predictor.commit
-        self._rep_predict, self._rep_commit = self.replica.predict, self.replica.commit
-        self._gen_output, self._gen_advance = self.gen.output, self.gen.advance
+        self._predict, self._commit = self.predictor.tick_methods()
+        self._rep_predict, self._rep_commit = self.replica.tick_methods()
+        self._gen_output, self._gen_advance = self.gen.tick_methods()
         self._ctrl_step = self.ctrl.step
         ramp = cfg.guard_ramp_steps
         self.guard = (HorizonGuard(cfg.guard_horizon_steps, ramp)

@@ -29,11 +29,14 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+from mypy_extensions import mypyc_attr
+
 PLAYOUT_KEYS = {"mode", "delay_ms", "percentile", "window_s", "max_ms", "margin_ms",
                 "step_ms", "lead_ms", "initial_ms"}
 PLAYOUT_MODES = ("off", "fixed", "adaptive")
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass: its checks name the key
 @dataclass(frozen=True)
 class PlayoutConfig:
     """``[playout]``: off by default (the paper's scenarios are unchanged)."""
@@ -49,8 +52,9 @@ class PlayoutConfig:
     initial_ms: float | None = None  # adaptive start (None: nominal delay + 5 x margin)
 
     def __post_init__(self) -> None:
-        if self.mode not in PLAYOUT_MODES:
-            raise ValueError(f"mode must be one of {', '.join(PLAYOUT_MODES)}, got {self.mode!r}")
+        mode = vars(self)["mode"]  # as given, read untyped (see common.control.guard)
+        if mode not in PLAYOUT_MODES:
+            raise ValueError(f"mode must be one of {', '.join(PLAYOUT_MODES)}, got {mode!r}")
         checks = {"delay_ms": (0, 600_000), "percentile": (0, 100), "window_s": (1e-3, 3600),
                   "max_ms": (0, 600_000), "margin_ms": (0, 60_000), "step_ms": (1e-3, 600_000)}
         for name, (lo, hi) in checks.items():

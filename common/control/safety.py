@@ -32,6 +32,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 NORMAL, SAFE, RESUMING = "normal", "safe", "resuming"
 MODES = (NORMAL, SAFE, RESUMING)
 MODE_CODE = {NORMAL: 0, SAFE: 1, RESUMING: 2}
@@ -41,6 +43,7 @@ SAFETY_KEYS = {"enabled", "silence_ms", "max_age_ms", "startup_grace_ms", "resum
                "hold_kp", "hold_kd", "damping", "tau_max"}
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass: its checks name the key
 @dataclass(frozen=True)
 class SafetyConfig:
     """``[safety]``: on by default. Torques in N m, gains per joint."""
@@ -56,8 +59,9 @@ class SafetyConfig:
     tau_max: tuple[float, ...] = (10.0, 5.0)  # bound on safe-mode and ramp torques
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ValueError(f"enabled must be true or false, got {self.enabled!r}")
+        enabled = vars(self)["enabled"]  # as given, read untyped (see common.control.guard)
+        if not isinstance(enabled, bool):
+            raise ValueError(f"enabled must be true or false, got {enabled!r}")
         for name in ("silence_ms", "resume_ms"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v <= 60_000:

@@ -1,4 +1,4 @@
-"""Logging for the lock-step engine: TickRecords shipped in batches to one writer.
+"""Logging for the lock-step engine: TickRecords shipped in batches to two writers.
 
 A lock-step run produces ~90k log messages in well under a second. Building the JSON
 messages and the MCAP records costs more than the simulation itself, so the engine
@@ -6,18 +6,24 @@ only packs each tick's two ``TickRecord``s as 2 x 29 float64 values into a buffe
 ``struct.pack_into`` per tick, ~1.5 us; extending an ``array`` with the same values cost
 ~3.5 us, pickling the records ~16 us, marshalling them as tuples more than the array
 because holding a batch of records alive slows the engine's allocations) and ships the
-raw bytes every ``batch`` ticks over a pipe to one child process. The child rebuilds
-the records, expands them into the normal per-topic messages with the same
-``NodeLogger`` the real-time programs use and writes ``master.mcap`` and
-``slave.mcap`` (with the slave's ``/slave/contact`` diagnostics when its environment
-reports contact). If the engine dies, the child sees end-of-file on the pipe and
-finishes both files.
-"""
+raw bytes every ``batch`` ticks over a pipe to each of two child processes, one per
+side. Each child rebuilds its side's records, expands them into the normal per-topic
+messages with the same ``NodeLogger`` the real-time programs use and writes
+``<role>.mcap`` (the slave's with the ``/slave/contact`` diagnostics when its
+environment reports contact). If the engine dies, the children see end-of-file on their
+pipes and finish their files.
 
+Why two: the writers' Python (~0.2 s of CPU per side for paper-sim's 15 s, about 5 us
+per message, of which the chunk writer is ~2 us and zstd ~0.5 us) was the run's
+bottleneck with one writer. Two share the second core beside the engine, at nice 5 so
+that the engine keeps its own (``teleop bench sim`` with logging on: 39 -> 32 us/tick).
+"""
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
+import os
 import struct
 import sys
 from array import array
@@ -38,30 +44,28 @@ def record_from_row(v: list[float]) -> TickRecord:
                       int(v[24]), int(v[25]), v[26:29])
 
 
-def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: float,
-            contact_keys: tuple[str, ...],
-            scheme_keys: dict[str, tuple[str, ...]] | None = None) -> None:
-    """Child process: turn batches of (master, slave) records into the two MCAP logs."""
+def _worker(conn: Any, out_dir: str, role: str, metadata: dict[str, str], dt: float,
+            layout: tuple[int, int, int, int, int], contact_keys: tuple[str, ...],
+            scheme_keys: tuple[str, ...]) -> None:
+    """Child process: one side's records of the packed ticks into ``<role>.mcap``.
+
+    ``layout`` = (stride, record offset, contact offset, scheme offset, scheme length) in
+    floats of each packed tick (:meth:`LockstepLogSink.add`); ``contact_keys`` is empty
+    on the master."""
     from common.logs.contact_log import ContactLog
-    from common.logs.mcap_log import McapLog
-    from common.logs.topics import NodeLogger
-
-    logs = {role: McapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata[role],
-                          backend="thread") for role in ROLES}
-    loggers = {role: NodeLogger(logs[role], role) for role in ROLES}
-    lm, ls = loggers["master"], loggers["slave"]
     from common.logs.foxglove_log import PoseLogger  # Foxglove 3D poses at 50 Hz
+    from common.logs.mcap_log import McapLog
+    from common.logs.topics import EVENT_SCHEMAS, NodeLogger, SchemeLogger
 
-    pm, ps = (PoseLogger(logs[role], role) for role in ROLES)
-    contact = ContactLog(logs["slave"]) if contact_keys else None
-    from common.logs.topics import EVENT_SCHEMAS, SchemeLogger
-
-    keys_m, keys_s = ((scheme_keys or {}).get(role, ()) for role in ROLES)
-    scheme_m = SchemeLogger(logs["master"], "master", keys_m) if keys_m else None
-    scheme_s = SchemeLogger(logs["slave"], "slave", keys_s) if keys_s else None
-    base = 2 * ROW + len(contact_keys)
-    stride = base + len(keys_m) + len(keys_s)
-    event_channels: dict[tuple[str, str], int] = {}
+    with contextlib.suppress(OSError):
+        os.nice(5)  # as the real-time writer: the engine keeps its core, the writers share
+    log = McapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata, backend="thread")
+    node_log, pose_log = NodeLogger(log, role), PoseLogger(log, role)
+    contact = ContactLog(log) if contact_keys else None
+    scheme = SchemeLogger(log, role, scheme_keys) if scheme_keys else None
+    stride, at_rec, at_contact, at_scheme, n_scheme = layout
+    end_rec, end_contact = at_rec + ROW, at_contact + len(contact_keys)
+    event_channels: dict[str, int] = {}
     try:
         while True:
             try:
@@ -70,38 +74,31 @@ def _worker(conn: Any, out_dir: str, metadata: dict[str, dict[str, str]], dt: fl
                 break
             if not data:
                 break
-            if data == EVENT_MARK:  # a rare event follows: [role, topic, t_ns, message]
-                role, topic, t_ns, msg = json.loads(conn.recv_bytes())
-                key = (role, topic)
-                if key not in event_channels:
+            if data == EVENT_MARK:  # a rare event follows: [topic, t_ns, message]
+                topic, t_ns, msg = json.loads(conn.recv_bytes())
+                if topic not in event_channels:
                     schema = EVENT_SCHEMAS[topic]
-                    event_channels[key] = logs[role].channel(f"/{role}/{topic}",
-                                                             schema["title"], schema)
-                logs[role].write(event_channels[key], t_ns, msg)
+                    event_channels[topic] = log.channel(f"/{role}/{topic}",
+                                                        str(schema["title"]), schema)
+                log.write(event_channels[topic], t_ns, msg)
                 continue
             values = array("d")
             values.frombytes(data)
             flat = values.tolist()
             for i in range(0, len(flat), stride):
-                rec_m = record_from_row(flat[i:i + ROW])
-                rec_s = record_from_row(flat[i + ROW:i + 2 * ROW])
-                k = rec_m.k
+                rec = record_from_row(flat[i + at_rec:i + end_rec])
+                k = rec.k
                 t_ns = int(round(k * dt * 1e9))
                 t = k * dt
-                lm.write(rec_m, t, t_ns)
-                ls.write(rec_s, t, t_ns)
-                pm.write(t_ns, rec_m.q)
-                ps.write(t_ns, rec_s.q)
+                node_log.write(rec, t, t_ns)
+                pose_log.write(t_ns, rec.q)
                 if contact is not None:
-                    values_c = flat[i + 2 * ROW:i + base]
+                    values_c = flat[i + at_contact:i + end_contact]
                     contact.write(k, t, t_ns, dict(zip(contact_keys, values_c, strict=True)))
-                if scheme_m is not None:
-                    scheme_m.write(k, t, t_ns, flat[i + base:i + base + len(keys_m)])
-                if scheme_s is not None:
-                    scheme_s.write(k, t, t_ns, flat[i + base + len(keys_m):i + stride])
+                if scheme is not None:
+                    scheme.write(k, t, t_ns, flat[i + at_scheme:i + at_scheme + n_scheme])
     finally:
-        for log in logs.values():
-            log.close()
+        log.close()
         conn.close()
 
 
@@ -116,24 +113,35 @@ def _grow_pipe(fd: int, size: int = 1 << 20) -> None:
 
 
 class LockstepLogSink:
-    """Collects both sides' TickRecords and streams them to the writer process."""
+    """Collects both sides' TickRecords and streams them to one writer process per side."""
 
     def __init__(self, out_dir: Path, metadata: dict[str, dict[str, str]], dt: float,
                  contact_keys: tuple[str, ...] = (), batch: int = 250,
                  scheme_keys: dict[str, tuple[str, ...]] | None = None) -> None:
         method = "fork" if sys.platform.startswith("linux") else "spawn"
         ctx = mp.get_context(method)
-        self._recv, self._send = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_worker, name="lockstep-log",
-                                 args=(self._recv, str(out_dir), metadata, dt, contact_keys,
-                                       scheme_keys),
-                                 daemon=True)
-        self._proc.start()
-        self._recv.close()  # the child owns the receiving end
-        _grow_pipe(self._send.fileno())
+        keys = {role: tuple((scheme_keys or {}).get(role, ())) for role in ROLES}
+        base = 2 * ROW + len(contact_keys)  # then the master's scheme values, the slave's
+        stride = base + len(keys["master"]) + len(keys["slave"])
+        layouts = {"master": (stride, 0, base, base, len(keys["master"])),
+                   "slave": (stride, ROW, 2 * ROW, base + len(keys["master"]),
+                             len(keys["slave"]))}
+        self._send: dict[str, Any] = {}
+        self._procs: list[Any] = []
+        for role in ROLES:
+            recv, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_worker, name=f"lockstep-log-{role}", daemon=True,
+                               args=(recv, str(out_dir), role, metadata[role], dt,
+                                     layouts[role],
+                                     contact_keys if role == "slave" else (), keys[role]))
+            proc.start()
+            recv.close()  # the child owns the receiving end
+            _grow_pipe(send.fileno())
+            self._send[role] = send
+            self._procs.append(proc)
+        self._pipes = tuple(self._send.values())
         self._contact_keys = contact_keys
-        n_scheme = sum(len(v) for v in (scheme_keys or {}).values())  # scheme diagnostics
-        tick = struct.Struct(f"={2 * ROW + len(contact_keys) + n_scheme}d")  # as array("d")
+        tick = struct.Struct(f"={stride}d")  # as array("d")
         self._pack = tick.pack_into
         self._tick_bytes = tick.size
         self._buf = bytearray(batch * tick.size)
@@ -148,6 +156,7 @@ class LockstepLogSink:
 
         Each record packs as k, q, qd, tau_ext, tau_cmd, e, q_d, qd_d, qdd_d, r, rhat,
         replica, n, n_replica, sample_k, theta_hat (the inverse is ``record_from_row``).
+        Both writers get the whole batch and each reads its side's part of every tick.
         """
         a, b = rec_m, rec_s
         extra = () if contact is None else [contact[key] for key in self._contact_keys]
@@ -159,32 +168,44 @@ class LockstepLogSink:
                    *extra, *(scheme_m or ()), *(scheme_s or ()))
         self._off += self._tick_bytes
         if self._off >= len(self._buf):
-            self._send.send_bytes(self._buf)  # copied into the pipe: the buffer is reused
-            self._off = 0
+            self._ship()
+
+    def _ship(self) -> None:
+        """Send the queued ticks to both writers (copied into the pipes: the buffer is
+        reused)."""
+        for pipe in self._pipes:
+            pipe.send_bytes(self._buf, 0, self._off)
+        self._off = 0
 
     def event(self, role: str, topic: str, t_ns: int, msg: dict[str, Any]) -> None:
         """Log a rare message on ``/<role>/<topic>`` (a schema of ``EVENT_SCHEMAS``), in
         order after the ticks queued so far."""
         if self._off:
-            self._send.send_bytes(self._buf, 0, self._off)
-            self._off = 0
-        self._send.send_bytes(EVENT_MARK)
-        self._send.send_bytes(json.dumps([role, topic, t_ns, msg]).encode())
+            self._ship()
+        pipe = self._send[role]
+        pipe.send_bytes(EVENT_MARK)
+        pipe.send_bytes(json.dumps([topic, t_ns, msg]).encode())
 
     def close(self, timeout: float = 60.0) -> None:
-        """Ship what is left, tell the writer to finish, wait for complete files."""
+        """Ship what is left, tell the writers to finish, wait for complete files."""
         if self._closed:
             return
         self._closed = True
         try:
             if self._off:
-                self._send.send_bytes(self._buf, 0, self._off)
-            self._send.send_bytes(b"")
+                self._ship()
+            for pipe in self._pipes:
+                pipe.send_bytes(b"")
         finally:
-            self._send.close()
-            self._proc.join(timeout)
-            if self._proc.is_alive():  # pragma: no cover - writer stuck
-                self._proc.terminate()
-                raise RuntimeError("lock-step log writer did not finish in time")
-            if self._proc.exitcode not in (0, None):
-                raise RuntimeError(f"lock-step log writer failed (exit {self._proc.exitcode})")
+            for pipe in self._pipes:
+                pipe.close()
+            for proc in self._procs:
+                proc.join(timeout)
+            for proc in self._procs:
+                if proc.is_alive():  # pragma: no cover - writer stuck
+                    proc.terminate()
+                    raise RuntimeError(f"lock-step log writer {proc.name} did not finish "
+                                       "in time")
+                if proc.exitcode not in (0, None):
+                    raise RuntimeError(f"lock-step log writer {proc.name} failed "
+                                       f"(exit {proc.exitcode})")

@@ -24,12 +24,16 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import ClassVar
 
+from mypy_extensions import mypyc_attr
+
 from common.control.limits import ActuatorLimiter, Limits
 from common.control.node import PeerSample, TeleopNode, TickRecord
 from common.control.safety import NORMAL, SAFE, SafetyConfig, SafetyState, blend_torque
+from common.control.schemes.base import Scheme
 from common.world.sim_arm import PyBulletArm
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed in plain Python
 class Side(ABC):
     """The role-specific part of one side: sense, external torque, actuate.
 
@@ -91,9 +95,9 @@ class Side(ABC):
         self.arm.close()
 
 
-def supervised_control(side: Side, node: TeleopNode, state: SafetyState, q: list[float],
-                       qd: list[float], tau_ext: list[float], peer: PeerSample | None,
-                       n_replica: int | None = None) -> TickRecord:
+def supervised_control(side: Side, node: Scheme | TeleopNode, state: SafetyState,
+                       q: list[float], qd: list[float], tau_ext: list[float],
+                       peer: PeerSample | None, n_replica: int | None = None) -> TickRecord:
     """One tick of the node under the link watchdog's verdict ``state``.
 
     ``normal``: the paper's controller, untouched. ``safe``: ``node.hold_tick`` and the

@@ -33,8 +33,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 PRODUCT = ("common", "master_app", "slave_app", "netem")  # where snippets are searched
-IGNORE = shutil.ignore_patterns(".git", ".venv", "__pycache__", "*.egg-info", ".pytest_cache",
-                                ".ruff_cache", "logs")
+IGNORE = shutil.ignore_patterns(".git", ".venv", "build", "__pycache__", "*.egg-info",
+                                ".pytest_cache", ".ruff_cache", "logs")
 
 
 @dataclass(frozen=True)
@@ -86,12 +86,13 @@ MUTANTS: tuple[Mutant, ...] = (
            "if 0 <= n <= self.k and n <= self.cfg.max_delay_steps:",
            "if 0 <= n <= self.k and n <= self.cfg.max_delay_steps + 1:", CONTROL),
     Mutant("replica_input", "replica driven by its own output instead of this side's prediction",
-           "self._rep_commit(rhat)", "self._rep_commit(rep)", CONTROL),
+           "self._rep_commit(rhat)  # ... and ours", "self._rep_commit(rep)  # ... and ours",
+           CONTROL),
     Mutant("channel_delay", "lock-step channel: a constant delay one tick longer",
            "self._fifo.append((k + self._fixed_ticks, msg))",
            "self._fifo.append((k + self._fixed_ticks + 1, msg))", ("tests/test_paper_sim.py",)),
     Mutant("lockstep_sample_age", "lock-step receiver: the sample's age one tick too many",
-           "            s.n = k - s.k\n", "            s.n = k - s.k + 1\n",
+           "            n = k - s.k\n", "            n = k - s.k + 1\n",
            ("tests/test_paper_sim.py",)),
     Mutant("rx_stale", "RxFilter: an older send time accepted when seq is higher",
            "(msg.seq <= newest.seq or msg.t_ns <= newest.t_ns)",

@@ -22,12 +22,16 @@ constant delay (DESIGN.md section 4). All arithmetic is pure (no clock, no I/O).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
+
+from mypy_extensions import mypyc_attr
 
 from common.control.params import ControlParams
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass: its checks name the key
 @dataclass(frozen=True)
 class PredictorConfig:
     """Options common to all predictors; subclasses add their own fields."""
@@ -35,6 +39,7 @@ class PredictorConfig:
     max_delay_steps: int = 4000  # longest delay the history covers (4 s at 1 kHz)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed in plain Python
 class Predictor(ABC):
     """Predicts the remote r(k) from r and f sampled n ticks ago."""
 
@@ -67,6 +72,12 @@ class Predictor(ABC):
     def commit(self, u: list[float]) -> None:
         """Record u(k), the remote generator's input at tick k, and advance to k+1."""
         self.k += 1
+
+    def tick_methods(self) -> tuple[Callable[[list[float], list[float], int], list[float]],
+                                    Callable[[list[float]], None]]:
+        """``(predict, commit)`` as the node binds them once; a subclass may hand out
+        faster versions of the same arithmetic (the proposed predictor's two-joint ones)."""
+        return self.predict, self.commit
 
 
 PREDICTORS: dict[str, type[Predictor]] = {}

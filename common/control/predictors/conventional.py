@@ -19,10 +19,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mypy_extensions import mypyc_attr
+
 from common.control.params import ControlParams
 from common.control.predictors.base import Predictor, PredictorConfig, register_predictor
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass: its checks name the key
 @dataclass(frozen=True)
 class ConventionalConfig(PredictorConfig):
     """``e_gain`` overrides the scenario's E gains when given."""
@@ -30,7 +33,6 @@ class ConventionalConfig(PredictorConfig):
     e_gain: tuple[float, ...] | None = None
 
 
-@register_predictor
 class ConventionalPredictor(Predictor):
     name = "conventional"
     config_cls = ConventionalConfig
@@ -69,3 +71,6 @@ class ConventionalPredictor(Predictor):
                  + self._fb[j] * self._err[j])
             self._rhat[j] = v
             self._hist[j][slot] = v
+
+
+register_predictor(ConventionalPredictor)  # a call, not a decorator: mypyc compiles the class

@@ -16,11 +16,12 @@ zero, to rounding, once f has been constant for one delay.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from common.control.params import ControlParams
 from common.control.predictors.base import Predictor, PredictorConfig, register_predictor
 
 
-@register_predictor
 class ProposedPredictor(Predictor):
     name = "proposed"
 
@@ -35,16 +36,24 @@ class ProposedPredictor(Predictor):
         self._pow = [[ph**n for n in range(size)] for ph in self._phi]
         self._x = [0.0] * self.n_joints  # x(k); its start value cancels in the window sum
         self._xbuf = [[0.0] * size for _ in range(self.n_joints)]
-        if self.n_joints == 2:  # the planar arm: the loops unrolled, same operations
+        self._two = self.n_joints == 2  # the planar arm: the loops unrolled, same operations
+        if self._two:
             self._pow0, self._pow1 = self._pow
             self._xb0, self._xb1 = self._xbuf
             self._kg0, self._kg1 = self._k_gain
             self._phi0, self._phi1 = self._phi
-            self._omp0, self._omp1 = (1.0 - ph for ph in self._phi)
-            self.predict = self._predict2  # type: ignore[method-assign]
-            self.commit = self._commit2  # type: ignore[method-assign]
+            self._omp0, self._omp1 = 1.0 - self._phi[0], 1.0 - self._phi[1]
+
+    def tick_methods(self) -> tuple[Callable[[list[float], list[float], int], list[float]],
+                                    Callable[[list[float]], None]]:
+        """The two-joint versions themselves, so the node's calls skip the dispatch."""
+        if self._two:
+            return self._predict2, self._commit2
+        return self.predict, self.commit
 
     def predict(self, r_sample: list[float], f_sample: list[float], n: int) -> list[float]:
+        if self._two:
+            return self._predict2(r_sample, f_sample, n)
         if not 0 <= n <= self.k or n >= self._size:
             n = self._clamp(n)
         slot = (self.k - n) % self._size
@@ -84,6 +93,9 @@ class ProposedPredictor(Predictor):
         self._xb1[slot] = x1
 
     def commit(self, u: list[float]) -> None:
+        if self._two:
+            self._commit2(u)
+            return
         self.k += 1
         slot = self.k % self._size
         xs, xbuf, phi = self._x, self._xbuf, self._phi
@@ -92,3 +104,6 @@ class ProposedPredictor(Predictor):
             x = ph * xs[j] + (1.0 - ph) * u[j]
             xs[j] = x
             xbuf[j][slot] = x
+
+
+register_predictor(ProposedPredictor)  # a call, not a decorator: mypyc compiles the class

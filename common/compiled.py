@@ -1,0 +1,135 @@
+"""The compiled hot path: which modules the install compiles, and whether they are used.
+
+The lock-step engine and the real-time loops spend their time in the pure Python of the
+control layer and the two sides. ``pip install`` compiles the modules of :data:`MODULES`
+with mypyc (the same source, as C extension modules beside it; ``setup.py``) when a C
+compiler is available, and installs the pure-Python sources alone otherwise. The
+compiled modules do the same floating-point operations in the same order (C doubles;
+no FMA contraction on x86-64's base instruction set); ``tests/test_compiled.py``
+compares a lock-step run of both builds bit for bit.
+
+A compiled module is used only while it matches its source. The build writes the
+SHA-256 of every source it compiled into :data:`MANIFEST` beside them, and importing
+``common`` checks it (:func:`select_build`, ~1 ms). If a source has changed since (a
+researcher editing the controller), or ``TELEOP_PURE_PYTHON=1`` is set, every module of
+the group is imported from its source instead, with one line on stderr when it is
+because of an edit. The group is all or nothing because compiled modules call each
+other directly, not through the import system.
+
+This module imports only the standard library: ``setup.py`` loads it on its own.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+
+#: the modules compiled into one extension group, in import order of the lock-step tick
+MODULES = (
+    "common.control.limits",
+    "common.control.safety",
+    "common.control.guard",
+    "common.control.playout",
+    "common.control.peer_input",
+    "common.control.adaptive",
+    "common.control.generator",
+    "common.control.predictors.base",
+    "common.control.predictors.proposed",
+    "common.control.predictors.conventional",
+    "common.control.predictors.none",
+    "common.control.node",
+    "common.world.side",
+    "common.net.lockstep_channel",
+    "common.lockstep",
+    "master_app.side",
+    "slave_app.side",
+)
+#: the extension group's name (its shared library is ``common/hot_path__mypyc*.so``)
+GROUP = "common.hot_path"
+#: the build's record of what it compiled: ``{"modules": {name: sha256 of its source}}``
+MANIFEST = "hot_path.json"
+#: set to 1 to run the pure-Python sources although a compiled build is installed
+PURE_ENV = "TELEOP_PURE_PYTHON"
+_WARNED_ENV = "TELEOP_STALE_BUILD_WARNED"  # one warning per run, not one per process
+
+ROOT = Path(__file__).resolve().parent.parent  # the directory holding common/, master_app/
+
+
+def source_path(module: str, root: Path = ROOT) -> Path:
+    """The ``.py`` file of ``module`` under ``root``."""
+    return root.joinpath(*module.split(".")).with_suffix(".py")
+
+
+def source_hashes(modules: Sequence[str] = MODULES, root: Path = ROOT) -> dict[str, str]:
+    """SHA-256 of each module's source, by module name."""
+    return {m: hashlib.sha256(source_path(m, root).read_bytes()).hexdigest() for m in modules}
+
+
+def _group_library(directory: Path) -> Path | None:
+    stem = GROUP.rsplit(".", 1)[-1] + "__mypyc"
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        if (directory / (stem + suffix)).exists():
+            return directory / (stem + suffix)
+    return None
+
+
+class _SourceFirst:
+    """A meta-path finder that imports the group's modules from their ``.py`` files."""
+
+    def find_spec(self, fullname: str, path: Sequence[str] | None = None,
+                  target: ModuleType | None = None) -> importlib.machinery.ModuleSpec | None:
+        if fullname not in MODULES:
+            return None
+        return importlib.util.spec_from_file_location(fullname, source_path(fullname))
+
+
+_build = "python"  # what select_build decided: "compiled" or "python"
+_reason = "no compiled build installed"
+
+
+def select_build() -> str:
+    """Decide once per process whether the compiled group is used; return the decision.
+
+    Compiled when the group library and the manifest are there and every source still
+    has the hash the build recorded; otherwise the sources are imported (see the module
+    doc), which is also what happens with no compiled build at all."""
+    global _build, _reason
+    here = ROOT / "common"
+    if _group_library(here) is None:
+        _build, _reason = "python", "no compiled build installed"
+        return _build
+    if os.environ.get(PURE_ENV, "") not in ("", "0"):
+        _build, _reason = "python", f"{PURE_ENV} is set"
+    else:
+        try:
+            recorded = json.loads((here / MANIFEST).read_text())["modules"]
+        except (OSError, ValueError, KeyError, TypeError):
+            recorded = None
+        if not isinstance(recorded, dict) or set(recorded) != set(MODULES):
+            _build, _reason = "python", f"common/{MANIFEST} missing or not of this build"
+        else:
+            changed = [m for m, digest in source_hashes().items() if recorded[m] != digest]
+            if not changed:
+                _build, _reason = "compiled", "mypyc build matches its sources"
+                return _build
+            _build = "python"
+            _reason = f"{source_path(changed[0]).relative_to(ROOT)} changed since the build"
+    if _reason.endswith("since the build") and not os.environ.get(_WARNED_ENV):
+        os.environ[_WARNED_ENV] = "1"  # the programs a launcher starts inherit it
+        print(f"teleop: running the pure-Python sources ({_reason}); reinstall "
+              "(pip install -e .) to compile them again", file=sys.stderr)
+    if not any(isinstance(f, _SourceFirst) for f in sys.meta_path):
+        sys.meta_path.insert(0, _SourceFirst())
+    return _build
+
+
+def build_info() -> dict[str, str]:
+    """``{"build": "compiled" | "python", "build_reason": ...}`` (benchmarks report it)."""
+    return {"build": _build, "build_reason": _reason}
