@@ -3,7 +3,9 @@
 The modules of :data:`common.compiled.MODULES` are compiled with mypyc into one extension
 group when mypyc (a build requirement) and a C compiler are available. Every extension is
 optional: if compiling fails, the install goes on with the pure-Python sources, which is
-also what ``TELEOP_PURE_PYTHON=1 pip install ...`` asks for. After a complete build the
+also what ``TELEOP_PURE_PYTHON=1 pip install ...`` asks for. The C compiler may not fuse a
+multiply and an add (``-ffp-contract=off``): the compiled arithmetic is then the sources'
+to the last bit on every CPU, not only on those without FMA instructions. After a complete build the
 manifest of the compiled sources is written beside them (see :mod:`common.compiled`).
 """
 
@@ -51,6 +53,8 @@ def extensions() -> list:
         return []
     for ext in exts:
         ext.optional = True
+        if os.name == "posix":  # gcc, clang: no fused multiply-add, on any CPU
+            ext.extra_compile_args = [*(ext.extra_compile_args or []), "-ffp-contract=off"]
     return exts
 
 

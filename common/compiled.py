@@ -4,9 +4,9 @@ The lock-step engine and the real-time loops spend their time in the pure Python
 control layer and the two sides. ``pip install`` compiles the modules of :data:`MODULES`
 with mypyc (the same source, as C extension modules beside it; ``setup.py``) when a C
 compiler is available, and installs the pure-Python sources alone otherwise. The
-compiled modules do the same floating-point operations in the same order (C doubles;
-no FMA contraction on x86-64's base instruction set); ``tests/test_compiled.py``
-compares a lock-step run of both builds bit for bit.
+compiled modules do the same floating-point operations in the same order (C doubles,
+and ``-ffp-contract=off`` so that no multiply and add are fused into one rounding);
+``tests/test_compiled.py`` compares a lock-step run of both builds bit for bit.
 
 A compiled module is used only while it matches its source. The build writes the
 SHA-256 of every source it compiled into :data:`MANIFEST` beside them, and importing

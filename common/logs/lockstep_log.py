@@ -13,8 +13,8 @@ messages with the same ``NodeLogger`` the real-time programs use and writes
 environment reports contact). If the engine dies, the children see end-of-file on their
 pipes and finish their files.
 
-Why two: the writers' Python (~0.2 s of CPU per side for paper-sim's 15 s, about 5 us
-per message, of which the chunk writer is ~2 us and zstd ~0.5 us) was the run's
+Why two: the writers' Python (~0.2 s of CPU per side for paper-sim's 15 s, ~4.5 us per
+message, of which the chunk writer is ~2 us including zstd's ~0.5 us) was the run's
 bottleneck with one writer. Two share the second core beside the engine, at nice 5 so
 that the engine keeps its own (``teleop bench sim`` with logging on: 39 -> 32 us/tick).
 """
