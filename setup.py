@@ -67,6 +67,10 @@ class BuildExtWithManifest(build_ext):
         if not self.extensions:
             return
         lib_dir = Path(self.get_ext_fullpath(compiled.GROUP + "__mypyc")).parent
+        root = lib_dir.parent  # the source tree (editable install) or the build's copy
+        for path in compiled.orphan_extensions(root):
+            print(f"teleop build: removing {path.relative_to(root)}, not of this build")
+            path.unlink()
         manifest = lib_dir / compiled.MANIFEST
         if self._built >= {ext.name for ext in self.extensions}:
             manifest.write_text(json.dumps({"modules": compiled.source_hashes(root=ROOT)},

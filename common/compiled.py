@@ -60,6 +60,7 @@ PURE_ENV = "TELEOP_PURE_PYTHON"
 _WARNED_ENV = "TELEOP_STALE_BUILD_WARNED"  # one warning per run, not one per process
 
 ROOT = Path(__file__).resolve().parent.parent  # the directory holding common/, master_app/
+PACKAGES = ("common", "master_app", "slave_app")  # where compiled modules live
 
 
 def source_path(module: str, root: Path = ROOT) -> Path:
@@ -70,6 +71,25 @@ def source_path(module: str, root: Path = ROOT) -> Path:
 def source_hashes(modules: Sequence[str] = MODULES, root: Path = ROOT) -> dict[str, str]:
     """SHA-256 of each module's source, by module name."""
     return {m: hashlib.sha256(source_path(m, root).read_bytes()).hexdigest() for m in modules}
+
+
+def orphan_extensions(root: Path = ROOT) -> list[Path]:
+    """Extension modules in the packages that are not of the group (:data:`MODULES` and
+    its library): left by an earlier build whose list was longer. Python would import one
+    instead of its source, so the build deletes them (``setup.py``)."""
+    ours = {*MODULES, GROUP + "__mypyc"}
+    found = []
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*")):
+            suffix = next((s for s in importlib.machinery.EXTENSION_SUFFIXES
+                           if path.name.endswith(s)), None)
+            if suffix is None:
+                continue
+            parts = path.relative_to(root).parts
+            name = ".".join((*parts[:-1], path.name[:-len(suffix)]))
+            if name not in ours:
+                found.append(path)
+    return found
 
 
 def _group_library(directory: Path) -> Path | None:

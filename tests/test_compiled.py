@@ -123,3 +123,19 @@ def test_the_manifest_lists_exactly_the_compiled_modules() -> None:
     for module in compiled.MODULES:
         src = compiled.source_path(module)
         assert list(src.parent.glob(src.stem + ".*.so")), f"{module} has no extension"
+
+
+def test_extensions_left_by_an_earlier_build_are_found(tmp_path: Path) -> None:
+    """An extension module of a module no longer in the group would be imported instead
+    of its source; the build removes what ``orphan_extensions`` lists, and only that."""
+    import importlib.machinery
+
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    keep = [compiled.source_path(m, tmp_path).with_suffix(suffix) for m in compiled.MODULES[:3]]
+    keep.append(tmp_path / "common" / (compiled.GROUP.split(".")[-1] + "__mypyc" + suffix))
+    orphans = [tmp_path / "common" / "logs" / ("mcap_log" + suffix),
+               tmp_path / "slave_app" / ("program" + suffix)]
+    for path in [*keep, *orphans, tmp_path / "common" / "logs" / "mcap_log.py"]:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"")
+    assert compiled.orphan_extensions(tmp_path) == sorted(orphans)
