@@ -21,13 +21,13 @@ needs_compiled = pytest.mark.skipif(
 
 
 def _run(code: str, env_extra: dict[str, str], cwd: Path = REPO,
-         pythonpath: Path | None = None) -> subprocess.CompletedProcess[str]:
+         pythonpath: Path | None = None, *args: str) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items()
            if k not in (compiled.PURE_ENV, "TELEOP_STALE_BUILD_WARNED")}
     env.update(env_extra)
     if pythonpath is not None:
         env["PYTHONPATH"] = str(pythonpath)
-    return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, text=True,
+    return subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, env=env, text=True,
                           capture_output=True, timeout=300)
 
 
@@ -38,7 +38,7 @@ from common import compiled
 from common.lockstep import run_lockstep
 from common.scenario import load_scenario
 import common.control.node as node
-run_lockstep(load_scenario("paper-sim"), "proposed", Path(sys.argv[-1]))
+run_lockstep(load_scenario("paper-sim"), "proposed", Path(sys.argv[1]))
 print(json.dumps({**compiled.build_info(), "node_file": node.__file__}))
 """
 
@@ -52,7 +52,7 @@ def test_compiled_and_pure_builds_log_the_same_numbers_bit_for_bit(tmp_path: Pat
     builds = {}
     for name, env in (("compiled", {}), ("python", {compiled.PURE_ENV: "1"})):
         out = tmp_path / name
-        proc = _run(_LOCKSTEP.replace('sys.argv[-1]', repr(str(out))), env)
+        proc = _run(_LOCKSTEP, env, REPO, None, str(out))
         assert proc.returncode == 0, proc.stderr
         builds[name] = json.loads(proc.stdout.strip().splitlines()[-1])
         assert builds[name]["build"] == name
