@@ -16,6 +16,13 @@ the group is imported from its source instead, with one line on stderr when it i
 because of an edit. The group is all or nothing because compiled modules call each
 other directly, not through the import system.
 
+The real-time programs (master, slave, relay) run their sources unless
+``TELEOP_PURE_PYTHON=0``: in this round's ``teleop up`` runs of paper-sim, 9 of 22 with
+compiled programs were invalid (a stall of 43-216 ms of every process at once), against 1
+of 15 from the sources, with no cause found, and their loop and transport figures gained
+nothing measurable. The lock-step engine, where the compiled build is measured exact and 1.6x
+faster, uses it.
+
 This module imports only the standard library: ``setup.py`` loads it on its own.
 """
 
@@ -55,8 +62,13 @@ MODULES = (
 GROUP = "common.hot_path"
 #: the build's record of what it compiled: ``{"modules": {name: sha256 of its source}}``
 MANIFEST = "hot_path.json"
-#: set to 1 to run the pure-Python sources although a compiled build is installed
+#: 1: run the pure-Python sources although a compiled build is installed; 0: run the
+#: compiled build in the real-time programs too (unset: only outside them)
 PURE_ENV = "TELEOP_PURE_PYTHON"
+#: the real-time programs, which run their sources unless PURE_ENV is 0: as ``python -m``
+#: modules (how ``teleop up`` starts them) and as ``teleop`` commands
+REALTIME_MODULES = ("master_app", "slave_app", "netem")
+REALTIME_COMMANDS = ("master", "slave", "relay")
 _WARNED_ENV = "TELEOP_STALE_BUILD_WARNED"  # one warning per run, not one per process
 
 ROOT = Path(__file__).resolve().parent.parent  # the directory holding common/, master_app/
@@ -92,6 +104,16 @@ def orphan_extensions(root: Path = ROOT) -> list[Path]:
     return found
 
 
+def is_realtime_program(argv: Sequence[str]) -> bool:
+    """Whether the command line ``argv`` (``sys.orig_argv``) starts a real-time program."""
+    for i, word in enumerate(argv[:-1]):
+        if word == "-m" and argv[i + 1] in REALTIME_MODULES:
+            return True
+        if Path(word).name == "teleop":
+            return argv[i + 1] in REALTIME_COMMANDS
+    return False
+
+
 def _group_library(directory: Path) -> Path | None:
     stem = GROUP.rsplit(".", 1)[-1] + "__mypyc"
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
@@ -125,8 +147,11 @@ def select_build() -> str:
     if _group_library(here) is None:
         _build, _reason = "python", "no compiled build installed"
         return _build
-    if os.environ.get(PURE_ENV, "") not in ("", "0"):
+    wanted = os.environ.get(PURE_ENV, "")
+    if wanted not in ("", "0"):
         _build, _reason = "python", f"{PURE_ENV} is set"
+    elif wanted == "" and is_realtime_program(getattr(sys, "orig_argv", sys.argv)):
+        _build, _reason = "python", f"a real-time program ({PURE_ENV}=0 runs it compiled)"
     else:
         try:
             recorded = json.loads((here / MANIFEST).read_text())["modules"]

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from common.compiled import build_info
 from common.control.node import Outgoing, PeerSample
 from common.control.peer_input import PeerInput
 from common.logs.lockstep_log import LockstepLogSink
@@ -86,7 +87,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
             "program": role, "mode": "lockstep", "scenario": scenario.name,
             "predictor": predictor, "dt": repr(dt), "seed": str(scenario.seed),
             "duration_s": repr(scenario.duration_s),
-            SCENARIO_TOML_KEY: scenario_toml(scenario.raw), **scheme_metadata(scenario)}
+            SCENARIO_TOML_KEY: scenario_toml(scenario.raw), **scheme_metadata(scenario),
+            **build_info()}
             for role in ("master", "slave")}, dt, contact_keys,
             scheme_keys={role: scheme.diagnostics[role] for role in ("master", "slave")})
     node_m, node_s = nodes["master"], nodes["slave"]

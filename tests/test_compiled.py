@@ -139,3 +139,21 @@ def test_extensions_left_by_an_earlier_build_are_found(tmp_path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(b"")
     assert compiled.orphan_extensions(tmp_path) == sorted(orphans)
+
+
+@pytest.mark.parametrize(("argv", "realtime"), [
+    (["/venv/bin/python", "-m", "master_app", "--t0-ns", "1"], True),
+    (["python3", "-m", "slave_app"], True),
+    (["python3", "-m", "netem", "--listen", "tcp/127.0.0.1:7447"], True),
+    (["/venv/bin/python", "/venv/bin/teleop", "master", "--scenario", "paper-sim"], True),
+    (["/venv/bin/python", "/venv/bin/teleop", "relay"], True),
+    (["/venv/bin/python", "/venv/bin/teleop", "up", "--scenario", "paper-sim"], False),
+    (["/venv/bin/python", "/venv/bin/teleop", "sim", "--scenario", "paper-sim"], False),
+    (["python3", "-m", "pytest", "-q"], False),
+    (["python3", "-c", "import common"], False),
+])
+def test_the_real_time_programs_are_told_from_their_command_line(argv: list[str],
+                                                                  realtime: bool) -> None:
+    """The real-time programs (as ``teleop up`` starts them, and as ``teleop`` commands)
+    run their sources by default; the lock-step engine, the launcher and the tests not."""
+    assert compiled.is_realtime_program(argv) is realtime

@@ -228,6 +228,15 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
     # the slave's ticks line up with the master's: same t0 (t = k dt on both)
     t0 = {int(c.metadata["start"]["t0_ns"]) for c in (mm, ss)}
     assert len(t0) == 1
+    # the real-time programs run their sources (common.compiled), and their logs say so
+    from common.compiled import build_info
+
+    builds = {(c.metadata["run"]["build"], c.metadata["run"]["build_reason"]) for c in (mm, ss)}
+    if build_info()["build"] == "compiled":  # this process (pytest) runs the compiled build
+        assert builds == {("python", "a real-time program (TELEOP_PURE_PYTHON=0 runs it "
+                                     "compiled)")}, builds
+    else:
+        assert {b for b, _ in builds} == {"python"}, builds
 
 
 @pytest.mark.net

@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from common.compiled import build_info
 from common.logs.mcap_log import McapLog
 from common.net.hello import encode_hello, is_hello, parse_hello
 from common.net.peer_link import KIND, PEER, PeerLink
@@ -183,7 +184,7 @@ class SideProgram:
             "duration_s": repr(self.duration),
             "nominal_rx_delay_s": repr(self.nominal_rx_delay_s),
             SCENARIO_TOML_KEY: scenario_toml(self.scenario.raw),
-            **scheme_metadata(self.scenario)})
+            **scheme_metadata(self.scenario), **build_info()})
         self._open_live_view()
 
     def _open_live_view(self) -> None:
