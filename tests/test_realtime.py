@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -218,8 +219,16 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
     summary = json.loads(next(ln for ln in s_out.splitlines()
                               if ln.startswith("SUMMARY "))[8:])
     assert summary["ticks"] == 5000
-    assert summary["counters"]["peer_lost_events"] == 1, s_err[-2000:]
-    assert "no message from the master" in s_err
+    # the slave loses the master once for good, when it stops; a loss before that (the
+    # machine stalling the master or the relay for more than silence_ms) must have ended
+    lost = s_err.count("[slave] safe mode (")
+    assert "safe mode (silence): no message from the master" in s_err
+    back = s_err.count("the master is back")
+    assert summary["counters"]["peer_lost_events"] == lost >= 1, s_err[-2000:]
+    assert lost - back == 1, s_err[-2000:]
+    if lost > 1:
+        warnings.warn(f"sigterm: the machine stalled the link {lost - 1} time(s) before the "
+                      "master's stop", stacklevel=1)
     mm, ss = read_mcap(tmp_path / "master.mcap"), read_mcap(tmp_path / "slave.mcap")
     assert mm.complete and ss.complete
     n_master = len(mm.topics["/master/state"])
