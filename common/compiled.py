@@ -10,7 +10,7 @@ and ``-ffp-contract=off`` so that no multiply and add are fused into one roundin
 
 A compiled module is used only while it matches its source. The build writes the
 SHA-256 of every source it compiled into :data:`MANIFEST` beside them, and importing
-``common`` checks it (:func:`select_build`, ~1 ms). If a source has changed since (a
+``common`` checks it (:func:`select_build`, ~0.3 ms). If a source has changed since (a
 researcher editing the controller), or ``TELEOP_PURE_PYTHON=1`` is set, every module of
 the group is imported from its source instead, with one line on stderr when it is
 because of an edit. The group is all or nothing because compiled modules call each
@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
 
-#: the modules compiled into one extension group, in import order of the lock-step tick
+#: the modules compiled into one extension group: those a lock-step tick runs through
 MODULES = (
     "common.control.limits",
     "common.control.safety",
@@ -136,6 +136,26 @@ _build = "python"  # what select_build decided: "compiled" or "python"
 _reason = "no compiled build installed"
 
 
+def _decide(here: Path) -> tuple[str, str, bool]:
+    """(build, reason, whether a source changed since the build) with a compiled build
+    installed in ``here``."""
+    wanted = os.environ.get(PURE_ENV, "")
+    if wanted not in ("", "0"):
+        return "python", f"{PURE_ENV} is set", False
+    if wanted == "" and is_realtime_program(getattr(sys, "orig_argv", sys.argv)):
+        return "python", f"a real-time program ({PURE_ENV}=0 runs it compiled)", False
+    try:
+        recorded = json.loads((here / MANIFEST).read_text())["modules"]
+    except (OSError, ValueError, KeyError, TypeError):
+        recorded = None
+    if not isinstance(recorded, dict) or set(recorded) != set(MODULES):
+        return "python", f"common/{MANIFEST} missing or not of this build", False
+    changed = [m for m, digest in source_hashes().items() if recorded[m] != digest]
+    if not changed:
+        return "compiled", "mypyc build matches its sources", False
+    return "python", f"{source_path(changed[0]).relative_to(ROOT)} changed since the build", True
+
+
 def select_build() -> str:
     """Decide once per process whether the compiled group is used; return the decision.
 
@@ -147,26 +167,10 @@ def select_build() -> str:
     if _group_library(here) is None:
         _build, _reason = "python", "no compiled build installed"
         return _build
-    wanted = os.environ.get(PURE_ENV, "")
-    if wanted not in ("", "0"):
-        _build, _reason = "python", f"{PURE_ENV} is set"
-    elif wanted == "" and is_realtime_program(getattr(sys, "orig_argv", sys.argv)):
-        _build, _reason = "python", f"a real-time program ({PURE_ENV}=0 runs it compiled)"
-    else:
-        try:
-            recorded = json.loads((here / MANIFEST).read_text())["modules"]
-        except (OSError, ValueError, KeyError, TypeError):
-            recorded = None
-        if not isinstance(recorded, dict) or set(recorded) != set(MODULES):
-            _build, _reason = "python", f"common/{MANIFEST} missing or not of this build"
-        else:
-            changed = [m for m, digest in source_hashes().items() if recorded[m] != digest]
-            if not changed:
-                _build, _reason = "compiled", "mypyc build matches its sources"
-                return _build
-            _build = "python"
-            _reason = f"{source_path(changed[0]).relative_to(ROOT)} changed since the build"
-    if _reason.endswith("since the build") and not os.environ.get(_WARNED_ENV):
+    _build, _reason, stale = _decide(here)
+    if _build == "compiled":
+        return _build
+    if stale and not os.environ.get(_WARNED_ENV):
         os.environ[_WARNED_ENV] = "1"  # the programs a launcher starts inherit it
         print(f"teleop: running the pure-Python sources ({_reason}); reinstall "
               "(pip install -e .) to compile them again", file=sys.stderr)

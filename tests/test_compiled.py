@@ -21,7 +21,8 @@ needs_compiled = pytest.mark.skipif(
 
 
 def _run(code: str, env_extra: dict[str, str], cwd: Path = REPO,
-         pythonpath: Path | None = None, *args: str) -> subprocess.CompletedProcess[str]:
+         pythonpath: Path | None = None, args: tuple[str, ...] = ()
+         ) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items()
            if k not in (compiled.PURE_ENV, "TELEOP_STALE_BUILD_WARNED")}
     env.update(env_extra)
@@ -52,7 +53,7 @@ def test_compiled_and_pure_builds_log_the_same_numbers_bit_for_bit(tmp_path: Pat
     builds = {}
     for name, env in (("compiled", {}), ("python", {compiled.PURE_ENV: "1"})):
         out = tmp_path / name
-        proc = _run(_LOCKSTEP, env, REPO, None, str(out))
+        proc = _run(_LOCKSTEP, env, args=(str(out),))
         assert proc.returncode == 0, proc.stderr
         builds[name] = json.loads(proc.stdout.strip().splitlines()[-1])
         assert builds[name]["build"] == name

@@ -139,7 +139,6 @@ class LockstepLogSink:
             _grow_pipe(send.fileno())
             self._send[role] = send
             self._procs.append(proc)
-        self._pipes = tuple(self._send.values())
         self._contact_keys = contact_keys
         tick = struct.Struct(f"={stride}d")  # as array("d")
         self._pack = tick.pack_into
@@ -173,7 +172,7 @@ class LockstepLogSink:
     def _ship(self) -> None:
         """Send the queued ticks to both writers (copied into the pipes: the buffer is
         reused)."""
-        for pipe in self._pipes:
+        for pipe in self._send.values():
             pipe.send_bytes(self._buf, 0, self._off)
         self._off = 0
 
@@ -194,10 +193,10 @@ class LockstepLogSink:
         try:
             if self._off:
                 self._ship()
-            for pipe in self._pipes:
+            for pipe in self._send.values():
                 pipe.send_bytes(b"")
         finally:
-            for pipe in self._pipes:
+            for pipe in self._send.values():
                 pipe.close()
             for proc in self._procs:
                 proc.join(timeout)
