@@ -1,7 +1,7 @@
 """The compiled hot path: which modules the install compiles, and whether they are used.
 
 The lock-step engine and the real-time loops spend their time in the pure Python of the
-control layer and the two sides. ``pip install`` compiles the modules of :data:`MODULES`
+control layer, the two sides and their arms, and (lock-step) the log sink. ``pip install`` compiles the modules of :data:`MODULES`
 with mypyc (the same source, as C extension modules beside it; ``setup.py``) when a C
 compiler is available, and installs the pure-Python sources alone otherwise. The
 compiled modules do the same floating-point operations in the same order (C doubles,
@@ -52,8 +52,10 @@ MODULES = (
     "common.control.predictors.conventional",
     "common.control.predictors.none",
     "common.control.node",
+    "common.world.sim_arm",
     "common.world.side",
     "common.net.lockstep_channel",
+    "common.logs.lockstep_log",
     "common.lockstep",
     "master_app.side",
     "slave_app.side",

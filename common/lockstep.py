@@ -12,6 +12,7 @@ computed from those files by ``common.review.report``.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ from pathlib import Path
 from common.compiled import build_info
 from common.control.node import Outgoing, PeerSample
 from common.control.peer_input import PeerInput
-from common.logs.lockstep_log import LockstepLogSink
+from common.logs.lockstep_log import LockstepLogSink, split_cpus
 from common.net.lockstep_channel import LockstepChannel
 from common.review.run_scenario import SCENARIO_TOML_KEY, scenario_toml, scheme_metadata
 from common.scenario import Scenario
@@ -81,6 +82,9 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
                                            seed=seeds[d]), dt) for d in ("m2s", "s2m")}
     sink: LockstepLogSink | None = None
     contact_keys = tuple(slave.contact_info())  # empty unless the environment has contact
+    # with logs: the engine keeps its CPU for the run, the log writers get the others
+    cpus = split_cpus() if out_dir is not None else None
+    affinity = os.sched_getaffinity(0) if cpus is not None else None  # restored at the end
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         sink = LockstepLogSink(out_dir, {role: {
@@ -90,7 +94,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
             SCENARIO_TOML_KEY: scenario_toml(scenario.raw), **scheme_metadata(scenario),
             **build_info()}
             for role in ("master", "slave")}, dt, contact_keys,
-            scheme_keys={role: scheme.diagnostics[role] for role in ("master", "slave")})
+            scheme_keys={role: scheme.diagnostics[role] for role in ("master", "slave")},
+            writer_cpus=None if cpus is None else cpus[1])
     node_m, node_s = nodes["master"], nodes["slave"]
     m2s, s2m = links["m2s"], links["s2m"]
     inputs = {role: PeerInput(scenario.playout_buffer(role), scenario.watchdog(role), dt,
@@ -101,6 +106,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
     report_every = int(round(1.0 / dt))
     # a progress bar on a terminal; one line per update into a file or a pipe
     cr, end = ("\r", "") if progress and sys.stderr.isatty() else ("", "\n")
+    if cpus is not None:
+        os.sched_setaffinity(0, cpus[0])
     t0 = time.perf_counter()
     try:
         for k in range(n_ticks):
@@ -147,6 +154,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
     finally:
         if sink is not None:
             sink.close()
+        if affinity is not None:
+            os.sched_setaffinity(0, affinity)
         master.close()
         slave.close()
     wall = time.perf_counter() - t0

@@ -48,3 +48,38 @@ def test_lockstep_sink_logs_every_record_value_exactly(tmp_path: Path) -> None:
                 rec.n, rec.n_replica, rec.sample_k)
         c = logs["slave"]["/slave/contact"][k][1]
         assert (c["in_contact"], c["force"]) == (contact["in_contact"], contact["force"])
+
+
+def test_writers_run_beside_the_engine_and_the_engine_gets_its_cpus_back(
+        tmp_path: Path) -> None:
+    """On two CPUs or more the engine keeps one CPU for the run and the two writers run on
+    the others (``split_cpus``); the engine's affinity is restored afterwards."""
+    import os
+    import time
+
+    import pytest
+
+    from common.lockstep import run_lockstep
+    from common.logs.lockstep_log import LockstepLogSink, split_cpus
+    from common.scenario import load_scenario
+
+    split = split_cpus()
+    if split is None:
+        pytest.skip("needs two CPUs or more (Linux)")
+    engine, writers = split
+    mine = os.sched_getaffinity(0)
+    assert len(engine) == 1 and engine | writers == mine and not engine & writers
+    sink = LockstepLogSink(tmp_path, {r: {"program": r} for r in ("master", "slave")}, 1e-3,
+                           writer_cpus=writers)
+    try:
+        deadline = time.monotonic() + 10.0
+        for proc in sink._procs:  # each sets its affinity as it starts
+            while os.sched_getaffinity(proc.pid) != writers:
+                assert time.monotonic() < deadline, "a writer did not move to its CPUs"
+                time.sleep(0.01)
+    finally:
+        sink.close()
+    sc = load_scenario("paper-sim", ["duration_s=0.2"])
+    run_lockstep(sc, "proposed", tmp_path / "run")
+    assert os.sched_getaffinity(0) == mine
+    assert read_mcap(tmp_path / "run" / "slave.mcap").complete

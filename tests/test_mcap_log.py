@@ -23,7 +23,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from common.logs import foxglove_schemas as fx
-from common.logs.mcap_log import McapLog, bench_logging
+from common.logs.mcap_log import InlineMcapLog, McapLog, bench_logging
 from common.logs.mcap_read import McapReadError, read_mcap
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -118,6 +118,65 @@ def test_file_structure_is_consistent(tmp_path: Path, chunk_size: int) -> None:
     path = tmp_path / "s.mcap"
     msgs = _write_sample(path, "thread", n=2000, chunk_size=chunk_size)
     assert _check_indexes(path) == len(msgs) + len(msgs) // 10 + 1
+
+
+def _write_in_order(log: McapLog | InlineMcapLog, n: int) -> None:
+    """Messages in log-time order, a second topic registered after the first one's
+    messages began (while the inline log's chunk is open), raw payloads and a NaN."""
+    a = log.channel("/master/state", "teleop.State", STATE_SCHEMA)
+    b = None
+    for i in range(n):
+        log.write(a, 1_000_000 * i, {"seq": i, "q": [i * 0.001, -i * 0.002], "x": i / 7})
+        if i == 7:
+            b = log.channel("/loop/timing", "teleop.Timing", {"type": "object"})
+        if b is not None and i % 10 == 0:
+            log.write_raw(b, 1_000_000 * i + 1, b'{"late_us": %d}' % i)
+    assert b is not None
+    log.write(b, 1_000_000 * n, {"late_us": float("nan")})
+
+
+@pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
+def test_inline_log_writes_what_mcaplog_writes(tmp_path: Path, chunk_size: int) -> None:
+    """The lock-step writers' InlineMcapLog: the same messages, schemas, metadata and a
+    consistent index, read back by the mcap library and our reader."""
+    n = 2000
+    with McapLog(tmp_path / "queued.mcap", {"program": "master"}, backend="thread") as log:
+        _write_in_order(log, n)
+    with InlineMcapLog(tmp_path / "inline.mcap", {"program": "master"},
+                       chunk_size=chunk_size) as inline:
+        _write_in_order(inline, n)
+        assert inline.channel("/master/state", "teleop.State", STATE_SCHEMA) == 1
+        with pytest.raises(ValueError, match="already registered"):
+            inline.channel("/master/state", "other", {})
+    inline.close()  # idempotent
+    assert _check_indexes(tmp_path / "inline.mcap") == n + (n - 10) // 10 + 1
+    queued, got = read_mcap(tmp_path / "queued.mcap"), read_mcap(tmp_path / "inline.mcap")
+    assert got.complete and got.recovered_messages == n + (n - 10) // 10 + 1
+    assert got.topics == queued.topics
+    assert got.topics["/loop/timing"][-1] == (1_000_000 * n, {"late_us": None})
+    assert got.schemas == queued.schemas and got.metadata == queued.metadata == {
+        "run": {"program": "master"}}
+    with open(tmp_path / "inline.mcap", "rb") as f:
+        chunks = sum(1 for r in StreamReader(f, emit_chunks=True).records
+                     if isinstance(r, Chunk))
+    assert chunks == (1 if chunk_size > 1 << 19 else pytest.approx(n * 70 / chunk_size,
+                                                                    rel=0.3))
+
+
+def test_inline_log_clamps_an_older_log_time(tmp_path: Path) -> None:
+    from log_checks import file_order_messages
+
+    path = tmp_path / "late.mcap"
+    with InlineMcapLog(path) as log:
+        ch = log.channel("/a", "A", {"type": "object"})
+        log.write(ch, 10_000_000, {"i": 0})
+        log.write(ch, 5_000_000, {"i": 1})  # older than what is written: clamped
+        log.write(ch, 11_000_000, {"i": 2})
+    msgs = [(m.log_time, m.publish_time, json.loads(m.data)["i"])
+            for _s, _c, m in file_order_messages(path)]
+    assert msgs == [(10_000_000, 10_000_000, 0), (10_000_000, 5_000_000, 1),
+                    (11_000_000, 11_000_000, 2)]
+    assert read_mcap(path).metadata["log_order"]["clamped_log_times"] == "1"
 
 
 def test_out_of_order_log_times_are_indexed_and_read_sorted(tmp_path: Path) -> None:

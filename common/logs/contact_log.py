@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # readers of the topic (the review) need not import the writer
-    from common.logs.mcap_log import McapLog
+    from common.logs.mcap_log import InlineMcapLog, McapLog
 
 CONTACT_TOPIC = "/slave/contact"
 _NUM = {"type": "number"}
@@ -40,7 +40,7 @@ CONTACT_SCHEMA: dict[str, Any] = {
 class ContactLog:
     """Writes ``/slave/contact`` messages to the slave's MCAP log."""
 
-    def __init__(self, log: McapLog) -> None:
+    def __init__(self, log: McapLog | InlineMcapLog) -> None:
         self.log = log
         self.ch = log.channel(CONTACT_TOPIC, CONTACT_SCHEMA["title"], CONTACT_SCHEMA)
 

@@ -13,10 +13,16 @@ messages with the same ``NodeLogger`` the real-time programs use and writes
 environment reports contact). If the engine dies, the children see end-of-file on their
 pipes and finish their files.
 
-Why two: the writers' Python (~0.2 s of CPU per side for paper-sim's 15 s, ~4.5 us per
-message, of which the chunk writer is ~2 us including zstd's ~0.5 us) was the run's
-bottleneck with one writer. Two share the second core beside the engine, at nice 5 so
-that the engine keeps its own (``teleop bench sim`` with logging on: 39 -> 32 us/tick).
+Why two: the writers' Python was the run's bottleneck with one writer. Each writes its
+file in its own thread (:class:`common.logs.mcap_log.InlineMcapLog`): ~0.14 s of CPU per
+side for paper-sim's 15 s, ~3 us per message of which zstd is ~0.6 us, where a queue and a
+parsing writer thread (``McapLog``) cost ~4.5 us.
+
+Where they run: on a machine with two CPUs or more the engine keeps the CPU it runs on
+(:func:`split_cpus`, pinned by ``common.lockstep.run_lockstep`` for the run) and the
+writers run on the others, at nice 5. Left to the scheduler, a writer woken by a batch
+often took the engine's CPU for a moment (``teleop bench sim`` with logging on, 2 vCPUs:
+31-34 us/tick unpinned, 27-28 pinned).
 """
 from __future__ import annotations
 
@@ -33,6 +39,7 @@ from typing import Any
 from common.control.node import TickRecord
 
 ROLES = ("master", "slave")
+_STAT_PROCESSOR = 36  # /proc/<pid>/stat: "processor" (field 39) after the ")" of the name
 EVENT_MARK = b"E"  # one byte: never a batch of ticks; the next message is an event
 ROW = 29  # floats per TickRecord of a 2-joint node
 
@@ -44,22 +51,40 @@ def record_from_row(v: list[float]) -> TickRecord:
                       int(v[24]), int(v[25]), v[26:29])
 
 
+def split_cpus() -> tuple[set[int], set[int]] | None:
+    """(the engine's CPUs, the writers' CPUs) of a lock-step run: the CPU this thread runs
+    on now, and the other CPUs it may run on; None with fewer than two (or off Linux)."""
+    try:
+        cpus = os.sched_getaffinity(0)
+        with open("/proc/thread-self/stat", "rb") as f:
+            here = int(f.read().rsplit(b")", 1)[1].split()[_STAT_PROCESSOR])
+    except (AttributeError, OSError, ValueError, IndexError):
+        return None
+    if len(cpus) < 2:
+        return None
+    if here not in cpus:
+        here = min(cpus)
+    return {here}, cpus - {here}
+
+
 def _worker(conn: Any, out_dir: str, role: str, metadata: dict[str, str], dt: float,
             layout: tuple[int, int, int, int, int], contact_keys: tuple[str, ...],
-            scheme_keys: tuple[str, ...]) -> None:
+            scheme_keys: tuple[str, ...], cpus: set[int] | None) -> None:
     """Child process: one side's records of the packed ticks into ``<role>.mcap``.
 
     ``layout`` = (stride, record offset, contact offset, scheme offset, scheme length) in
     floats of each packed tick (:meth:`LockstepLogSink.add`); ``contact_keys`` is empty
-    on the master."""
+    on the master; ``cpus``: where to run (None: where the engine runs)."""
     from common.logs.contact_log import ContactLog
     from common.logs.foxglove_log import PoseLogger  # Foxglove 3D poses at 50 Hz
-    from common.logs.mcap_log import McapLog
+    from common.logs.mcap_log import InlineMcapLog
     from common.logs.topics import EVENT_SCHEMAS, NodeLogger, SchemeLogger
 
     with contextlib.suppress(OSError):
-        os.nice(5)  # as the real-time writer: the engine keeps its core, the writers share
-    log = McapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata, backend="thread")
+        os.nice(5)  # as the real-time writer: the engine comes first
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+    log = InlineMcapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata)
     node_log, pose_log = NodeLogger(log, role), PoseLogger(log, role)
     contact = ContactLog(log) if contact_keys else None
     scheme = SchemeLogger(log, role, scheme_keys) if scheme_keys else None
@@ -117,9 +142,10 @@ class LockstepLogSink:
 
     def __init__(self, out_dir: Path, metadata: dict[str, dict[str, str]], dt: float,
                  contact_keys: tuple[str, ...] = (), batch: int = 250,
-                 scheme_keys: dict[str, tuple[str, ...]] | None = None) -> None:
+                 scheme_keys: dict[str, tuple[str, ...]] | None = None,
+                 writer_cpus: set[int] | None = None) -> None:
         method = "fork" if sys.platform.startswith("linux") else "spawn"
-        ctx = mp.get_context(method)
+        ctx: Any = mp.get_context(method)
         keys = {role: tuple((scheme_keys or {}).get(role, ())) for role in ROLES}
         base = 2 * ROW + len(contact_keys)  # then the master's scheme values, the slave's
         stride = base + len(keys["master"]) + len(keys["slave"])
@@ -133,7 +159,8 @@ class LockstepLogSink:
             proc = ctx.Process(target=_worker, name=f"lockstep-log-{role}", daemon=True,
                                args=(recv, str(out_dir), role, metadata[role], dt,
                                      layouts[role],
-                                     contact_keys if role == "slave" else (), keys[role]))
+                                     contact_keys if role == "slave" else (), keys[role],
+                                     writer_cpus))
             proc.start()
             recv.close()  # the child owns the receiving end
             _grow_pipe(send.fileno())

@@ -32,6 +32,10 @@ Two backends implement the same interface:
     that work takes turns with the caller's Python code, and each 0.1 s batch holds
     the GIL for a moment (jitter for a real-time loop).
 
+A process whose only job is one file, and which writes in log-time order (the lock-step
+writers), uses :class:`InlineMcapLog` instead: the same files, written in its own thread
+with no queue and no parsing (~1.7 us per message with zstd, ~1.8 us less than McapLog).
+
 Measured with :func:`bench_logging` on the 2-vCPU development machine (shared with
 other jobs; a loop doing ~12 us of Python work per message, like a lock-step tick
 logging ~3 topics), extra cost per message:
@@ -129,7 +133,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-__all__ = ["McapLog", "bench_logging", "LIBRARY", "DEFAULT_BACKEND"]
+__all__ = ["McapLog", "InlineMcapLog", "bench_logging", "LIBRARY", "DEFAULT_BACKEND"]
 
 _log = logging.getLogger(__name__)
 
@@ -243,6 +247,9 @@ class _FileWriter:
         self.messages = 0
         self.unknown = 0
         self.clamped = 0
+        # the in-order path (write_message): the open chunk's records and its index
+        self._open = bytearray()
+        self._open_index: dict[int, array[int]] = {}
         self._emit(_MAGIC + _record(Header(profile="", library=LIBRARY)))
 
     def _emit(self, data: bytes) -> None:
@@ -323,19 +330,60 @@ class _FileWriter:
             self.messages += count
         return off
 
+    def write_message(self, cid: int, t: int, payload: bytes) -> None:
+        """Append one message at log time ``t`` to the open chunk, in the caller's order.
+
+        The path of a caller that owns the file in one thread and writes in log-time order
+        (:class:`InlineMcapLog`): no wire records to parse and no reorder window, ~0.3 us
+        per message where :meth:`feed` costs ~1.5 us. A log time older than the newest
+        written is clamped to it, as in :meth:`feed`. Do not mix with :meth:`feed`."""
+        if cid not in self._channels:
+            self.unknown += 1
+            return
+        publish = t
+        if t < self._emitted_max:  # logged at the newest written time; publish time kept
+            t = self._emitted_max
+            self.clamped += 1
+        else:
+            self._emitted_max = t
+        chunk = self._open
+        if not chunk:  # a new chunk starts with the Schema/Channel records not yet written
+            chunk += self._prefix
+            self._prefix = bytearray()
+        idx = self._open_index.get(cid)
+        if idx is None:
+            idx = self._open_index[cid] = array("Q")
+        idx.append(t)
+        idx.append(len(chunk))
+        chunk += _pack(_OP_MESSAGE, _MSG_FIXED + len(payload), cid, 0, t, publish)
+        chunk += payload
+        self.messages += 1
+        if len(chunk) >= self._chunk_size:
+            self._close_open()
+
+    def _close_open(self) -> None:
+        """Write the open chunk of :meth:`write_message`, if it holds a message."""
+        if self._open_index:
+            data, index = bytes(self._open), self._open_index
+            self._open, self._open_index = bytearray(), {}
+            self._write_chunk(data, index)
+
     def _add_channel(self, info: dict[str, Any]) -> None:
+        # into the open chunk of write_message if there is one (before the messages that
+        # need them), else before the next chunk
+        records = self._open if self._open else self._prefix
         key = (str(info["schema_name"]), str(info["schema"]).encode())
         schema = self._schemas.get(key)
         if schema is None:
             schema = Schema(id=len(self._schemas) + 1, name=key[0], encoding="jsonschema",
                             data=key[1])
             self._schemas[key] = schema
-            self._prefix += _record(schema)
+            records += _record(schema)
         cid = int(info["id"])
         channel = Channel(id=cid, topic=str(info["topic"]), message_encoding="json",
                           metadata={}, schema_id=schema.id)
         self._channels[cid] = channel
-        self._prefix += _record(channel)
+        records += _record(channel)
 
     def _add_metadata(self, name: str, data: dict[str, str]) -> None:
         rec = _record(Metadata(name=name, metadata=data))
@@ -443,6 +491,7 @@ class _FileWriter:
         fed_long_ago = -1
         while marks and now - marks[0][0] >= HOLD_MAX_S:
             fed_long_ago = marks.popleft()[1]
+        self._close_open()
         self._release(max(self._seen_max - self._horizon, fed_long_ago))
         self._out.flush()
         self._dirty = False
@@ -460,6 +509,7 @@ class _FileWriter:
             return
         self._finished = True
         try:
+            self._close_open()
             self._release(None)
             if self.clamped:
                 self._add_metadata("log_order", {
@@ -594,6 +644,32 @@ _CHILD_CODE = (
 # --------------------------------------------------------------------------------------
 
 
+def _register_topic(topics: dict[str, tuple[int, str, bytes]], topic: str, schema_name: str,
+                    schema: Mapping[str, Any]) -> tuple[int, dict[str, Any] | None]:
+    """The channel id of ``topic`` in ``topics`` (registered now if new) and, if new, the
+    channel's description for the writer (``_FileWriter._add_channel``).
+
+    Raises ``ValueError`` for a known topic with a different schema."""
+    schema_bytes = orjson.dumps(schema, option=orjson.OPT_SORT_KEYS)
+    known = topics.get(topic)
+    if known is not None:
+        cid, name, sb = known
+        if name != schema_name or sb != schema_bytes:
+            raise ValueError(f"topic {topic!r} is already registered with schema {name!r}; "
+                             "use one schema per topic")
+        return cid, None
+    cid = len(topics) + 1
+    topics[topic] = (cid, schema_name, schema_bytes)
+    return cid, {"id": cid, "topic": topic, "schema_name": schema_name,
+                 "schema": schema_bytes.decode()}
+
+
+def _metadata_strings(data: Mapping[str, Any]) -> dict[str, str]:
+    """A metadata record's values as strings (those that are not are JSON-encoded)."""
+    return {str(k): v if isinstance(v, str) else orjson.dumps(v, default=str).decode()
+            for k, v in data.items()}
+
+
 class McapLog:
     """An MCAP file of JSON messages, written off the caller's thread.
 
@@ -708,32 +784,17 @@ class McapLog:
         Registering the same topic again returns the same id; a different schema for
         an existing topic raises ``ValueError``.
         """
-        schema_bytes = orjson.dumps(schema, option=orjson.OPT_SORT_KEYS)
         with self._lock:
-            known = self._topics.get(topic)
-            if known is not None:
-                cid, name, sb = known
-                if name != schema_name or sb != schema_bytes:
-                    raise ValueError(
-                        f"topic {topic!r} is already registered with schema {name!r}; "
-                        "use one schema per topic"
-                    )
-                return cid
-            cid = len(self._topics) + 1
-            self._topics[topic] = (cid, schema_name, schema_bytes)
-            payload = orjson.dumps({"id": cid, "topic": topic, "schema_name": schema_name,
-                                    "schema": schema_bytes.decode()})
-            self._ctrl(_K_CHANNEL, payload)
+            cid, info = _register_topic(self._topics, topic, schema_name, schema)
+            if info is not None:
+                self._ctrl(_K_CHANNEL, orjson.dumps(info))
         return cid
 
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """Write an MCAP metadata record (string values; others are JSON-encoded)."""
-        strs = {
-            str(k): v if isinstance(v, str) else orjson.dumps(v, default=str).decode()
-            for k, v in data.items()
-        }
         with self._lock:
-            self._ctrl(_K_METADATA, orjson.dumps({"name": name, "data": strs}))
+            self._ctrl(_K_METADATA, orjson.dumps({"name": name,
+                                                  "data": _metadata_strings(data)}))
 
     def _ctrl(self, kind: int, payload: bytes) -> None:
         if self._closed:
@@ -847,6 +908,68 @@ class McapLog:
 
     def __repr__(self) -> str:
         return f"McapLog({str(self.path)!r}, backend={self.backend!r})"
+
+
+class InlineMcapLog:
+    """An MCAP file written in the caller's thread, by a caller that writes in log-time order.
+
+    The interface (``channel``, ``write``, ``write_raw``, ``add_metadata``, ``close``) and
+    the files of :class:`McapLog`, without its queue, thread or child process: ``write``
+    serializes the message and appends it to the open chunk
+    (:meth:`_FileWriter.write_message`). For a process whose only job is one file, the
+    lock-step writers of :mod:`common.logs.lockstep_log` (~1.7 us per message with zstd,
+    where McapLog's queue and its parsing writer thread cost ~1.8 us more). A control loop uses
+    :class:`McapLog`, which keeps the file work out of its thread.
+
+    A message with a log time older than one already written is logged at the newest
+    written time and counted in a ``log_order`` metadata record. Nothing is flushed
+    between chunks (one per ``chunk_size`` bytes of messages) before :meth:`close`.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = None,
+                 *, metadata_name: str = "run", chunk_size: int = CHUNK_SIZE) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._fw = _FileWriter(os.fdopen(fd, "wb", buffering=1 << 16), chunk_size)
+        self._write_message = self._fw.write_message
+        self._topics: dict[str, tuple[int, str, bytes]] = {}
+        self._closed = False
+        if metadata:
+            self.add_metadata(metadata_name, metadata)
+
+    def write(self, ch: int, t_ns: int, msg: Mapping[str, Any]) -> None:
+        """Write ``msg`` (JSON-encoded with orjson; NaN/inf become null) at ``t_ns``."""
+        self._write_message(ch, t_ns, _dumps(msg, None, _OPT))
+
+    def write_raw(self, ch: int, t_ns: int, payload: bytes) -> None:
+        """Write an already JSON-encoded payload on channel ``ch`` at ``t_ns``."""
+        self._write_message(ch, t_ns, bytes(payload))
+
+    def channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
+        """Register ``topic`` (as :meth:`McapLog.channel`); return its id."""
+        cid, info = _register_topic(self._topics, topic, schema_name, schema)
+        if info is not None:
+            self._fw._add_channel(info)
+        return cid
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Write an MCAP metadata record (string values; others are JSON-encoded)."""
+        if self._closed:
+            raise RuntimeError(f"InlineMcapLog {self.path} is closed")
+        self._fw._add_metadata(name, _metadata_strings(data))
+
+    def close(self) -> None:
+        """Finish the file (summary, indexes, footer). Idempotent."""
+        if not self._closed:
+            self._closed = True
+            self._fw.finish()
+
+    def __enter__(self) -> InlineMcapLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 # --------------------------------------------------------------------------------------

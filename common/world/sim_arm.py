@@ -9,6 +9,7 @@ driven in pure torque mode, so the simulated plant is exactly eq. (1)/(2).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import ClassVar
 
 import pybullet as pb
 
@@ -18,7 +19,7 @@ from common.world.urdf import URDF_PATH
 class PyBulletArm:
     """A torque-driven planar arm; ``step(tau)`` applies tau for one period."""
 
-    JOINTS = (0, 1)
+    JOINTS: ClassVar[tuple[int, int]] = (0, 1)
 
     def __init__(self, q0: list[float], dt: float = 0.001, urdf: Path = URDF_PATH,
                  gui: bool = False, base_position: tuple[float, float, float] = (0, 0, 0),
