@@ -1,12 +1,13 @@
 """The compiled hot path: which modules the install compiles, and whether they are used.
 
 The lock-step engine and the real-time loops spend their time in the pure Python of the
-control layer, the two sides and their arms, and (lock-step) the log sink. ``pip install`` compiles the modules of :data:`MODULES`
-with mypyc (the same source, as C extension modules beside it; ``setup.py``) when a C
-compiler is available, and installs the pure-Python sources alone otherwise. The
-compiled modules do the same floating-point operations in the same order (C doubles,
-and ``-ffp-contract=off`` so that no multiply and add are fused into one rounding);
-``tests/test_compiled.py`` compares a lock-step run of both builds bit for bit.
+control layer, the two sides and their arms, and (lock-step) the log sink. ``pip
+install`` compiles the modules of :data:`MODULES` with mypyc (the same source, as C
+extension modules beside it; ``setup.py``) when a C compiler is available, and installs
+the pure-Python sources alone otherwise. The compiled modules do the same
+floating-point operations in the same order (C doubles, and ``-ffp-contract=off`` so that
+no multiply and add are fused into one rounding); ``tests/test_compiled.py`` compares a
+lock-step run of both builds bit for bit.
 
 A compiled module is used only while it matches its source. The build writes the
 SHA-256 of every source it compiled into :data:`MANIFEST` beside them, and importing

@@ -269,6 +269,19 @@ def test_bench_net_layout(tmp_path: Path) -> None:
     assert 0 < t["floor_p50_us"] <= t["floor_p99_us"]
     assert t["ratio_to_floor"]["p50"] == pytest.approx(t["p50_us"] / t["floor_p50_us"])
     assert t["ratio_to_floor"]["p99"] == pytest.approx(t["p99_us"] / t["floor_p99_us"])
+    # the loops' floor: two bare loops, before and after; the better measurement of each
+    # figure, and the programs' figures over it
+    lf = res["loop_floor"]
+    assert len(lf["runs"]) == 2 and all(len(m["loops"]) == 2 for m in lf["runs"])
+    for key in ("lateness_p99_us", "missed_frac"):
+        assert lf[key] == min(max(loop[key] for loop in m["loops"]) for m in lf["runs"])
+    assert lf["lateness_p99_us"] > 0 and 0 <= lf["missed_frac"] < 0.5
+    for name in ("master", "slave"):
+        ratio = res["loop"][name]["ratio_to_floor"]
+        assert ratio["p99"] == pytest.approx(res["loop"][name]["lateness_p99_us"]
+                                             / lf["lateness_p99_us"])
+        assert ratio["missed"] == (None if lf["missed_frac"] == 0 else pytest.approx(
+            res["loop"][name]["missed_frac"] / lf["missed_frac"]))
     # stages of the messages matched in the relay's and receivers' logs, in causal order
     st = res["stages"]
     for name in ("hop1", "relay", "hop2", "drain"):

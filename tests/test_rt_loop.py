@@ -227,3 +227,31 @@ def test_priority_budget_moves_the_thread_and_bounds_a_flood() -> None:
     assert seen["steady"][:2] == (os.SCHED_FIFO, 11)
     assert seen["flood"][:2] == (os.SCHED_FIFO, 10) and not seen["flood"][3]
     assert seen["after"][:2] == (os.SCHED_FIFO, 11) and seen["after"][3]
+
+
+def test_the_loop_floor_counts_a_stall_as_catch_up_ticks() -> None:
+    """The bare loop of ``bench net``'s loop floor, stopped for 0.2 s by SIGSTOP while it
+    runs: the ticks it could not run on time are its missed ticks, each one with its own
+    lateness, as the programs count theirs."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "common.bench.loop_floor", "--seconds",
+                             "1.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None and "bare loop" in proc.stderr.readline()
+        time.sleep(0.4)
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGCONT)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    figures = json.loads(out.strip().splitlines()[-1])
+    # ~200 of the 1500 ticks (a few more if the machine stalled it as well)
+    assert 0.12 <= figures["missed_frac"] <= 0.25
+    assert 190_000 <= figures["lateness_max_us"] <= 400_000
+    assert figures["lateness_p50_us"] < 1000 < figures["lateness_p99_us"]

@@ -16,6 +16,13 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
   process republishing in its subscriber callback -> Python subscriber, same transport
   settings and priority; :mod:`common.bench.zenoh_floor`), measured in the same run
   before and after the programs run (while they are not running), best of the two;
+* ``loop_floor``: the loops' floor (:mod:`common.bench.loop_floor`): two bare 1 kHz loops
+  at once, with the programs' period, spin and priority and no work in the tick, before
+  and after the programs run; the worse loop of each measurement and, as ``loop_floor``'s
+  own figures, the better of the two measurements. ``loop.<master|slave>.ratio_to_floor``
+  = the program's figure / the floor's (``p99``, and ``missed`` where the floor missed
+  any tick): on a machine that takes the CPU away for milliseconds, a loop doing nothing
+  misses ticks too;
 * ``stages``: where the transport time goes, per message matched by sequence number
   in the relay's and the receivers' logs: ``hop1`` (sender's stamp before ``put`` ->
   the relay's subscriber callback), ``relay`` (that callback -> the copy is published:
@@ -164,13 +171,21 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
     """Run the benchmark (``duration`` seconds of real time plus start-up); with ``live``
     the live view runs (``teleop up --live``) and, if the ``websockets`` package is
     installed, a Foxglove client subscribes to all its topics. ``transport_floor``: also
-    measure bare Zenoh's latency before and after (the transport's floor)."""
+    measure bare Zenoh's latency and the bare loops before and after (the floors)."""
+    from common.bench.loop_floor import measure_loop_floor
     from common.bench.zenoh_floor import measure_floor
 
     overrides = ["link.m2s.delay_ms=0", "link.s2m.delay_ms=0"]
     floor_n = int(min(5.0, max(1.0, duration / 3)) * 1000)
-    floors = [measure_floor(floor_n, lowlatency=lowlatency, rt_priority=rt_priority)
-              for _ in range(int(transport_floor))]
+
+    def measure_floors() -> None:
+        floors.append(measure_floor(floor_n, lowlatency=lowlatency, rt_priority=rt_priority))
+        loop_floors.append(measure_loop_floor(floor_n / 1000, rt_priority, spin_us))
+
+    floors: list[dict[str, Any]] = []
+    loop_floors: list[dict[str, Any]] = []
+    if transport_floor:
+        measure_floors()
     before = cpu_times()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(out) if out else Path(tmp)
@@ -204,7 +219,11 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
         result.update(analyse(folder, res["rss_mb"]))
     result["steal_frac"] = steal_time_fraction(before)
     if transport_floor:
-        floors.append(measure_floor(floor_n, lowlatency=lowlatency, rt_priority=rt_priority))
+        measure_floors()
+        result["loop_floor"] = loop_floor_figures(loop_floors)
+        for role in ("master", "slave"):
+            result["loop"][role]["ratio_to_floor"] = loop_ratios(result["loop"][role],
+                                                                 result["loop_floor"])
         t = result["transport_0ms"]
         t["floor_p50_us"] = min(f["p50_us"] for f in floors)
         t["floor_p99_us"] = min(f["p99_us"] for f in floors)
@@ -214,6 +233,21 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
     result["cpus"] = os.cpu_count()
     result["exit_codes"] = res["exit_codes"]
     return result
+
+
+def loop_floor_figures(measurements: list[dict[str, Any]]) -> dict[str, Any]:
+    """The loop floor: the better of the measurements, figure by figure (each measurement
+    is its worse loop's), and every measurement (``runs``)."""
+    return {"lateness_p99_us": min(m["lateness_p99_us"] for m in measurements),
+            "missed_frac": min(m["missed_frac"] for m in measurements),
+            "runs": measurements}
+
+
+def loop_ratios(program: dict[str, Any], floor: dict[str, Any]) -> dict[str, float | None]:
+    """A program's loop figures over the floor's (None where the floor is 0)."""
+    p99, missed = floor["lateness_p99_us"], floor["missed_frac"]
+    return {"p99": program["lateness_p99_us"] / p99 if p99 > 0 else None,
+            "missed": program["missed_frac"] / missed if missed > 0 else None}
 
 
 def print_net_table(r: dict[str, Any]) -> None:
@@ -229,6 +263,13 @@ def print_net_table(r: dict[str, Any]) -> None:
               f"{lp['lateness_p999_us']:9.1f}{lp['lateness_max_us']:9.0f}"
               f"{lp['missed_frac'] * 100:8.2f}%"
               f"{rss if rss is None else format(rss, '8.1f')}")
+    if "loop_floor" in r:
+        lf = r["loop_floor"]
+        ratios = {role: r["loop"][role]["ratio_to_floor"] for role in ("master", "slave")}
+        print(f"  {'floor (bare loops)':<22}{'':>9}{lf['lateness_p99_us']:9.1f}{'':>18}"
+              f"{lf['missed_frac'] * 100:8.2f}%   ratio p99 / missed: " + ", ".join(
+                  f"{role} {_ratio(x['p99'])} / {_ratio(x['missed'])}"
+                  for role, x in ratios.items()))
     t = r["transport_0ms"]
     print(f"  transport 0 ms (2 hops)  p50 {t['p50_us']:.0f} us, p99 {t['p99_us']:.0f} us, "
           f"max {t['max_us']:.0f} us")
@@ -243,6 +284,10 @@ def print_net_table(r: dict[str, Any]) -> None:
     for role, m in r["messages"].items():
         print(f"  {role} received          {m['received']} of {m['sent']}, lost {m['lost']}, "
               f"rejected {m['rejected']}")
+
+
+def _ratio(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
 
 
 def bench_live(duration: float, pairs: int, **kw: Any) -> dict[str, Any]:
