@@ -14,17 +14,22 @@ Pure: takes numbers, returns numbers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from math import cos, sin
 
 from common.control.arm_model import Theta
 from common.control.params import ControlParams
 
 
-@dataclass(slots=True)
 class ControlOutput:
-    tau: list[float]  # actuator torque tau_m or tau_s
-    e: list[float]  # tracking error q - q_d
+    """The controller's output at one tick."""
+
+    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
+    # interpreted Python (~0.3 us per object; built twice per tick and side)
+    __slots__ = ("tau", "e")
+
+    def __init__(self, tau: list[float], e: list[float]) -> None:
+        self.tau = tau  # actuator torque tau_m or tau_s
+        self.e = e  # tracking error q - q_d
 
 
 class AdaptiveImpedanceController:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from common.control.params import ControlParams
 
@@ -40,14 +39,19 @@ def zoh_coefficients(lam: float, a: float, dt: float) -> tuple[float, float, flo
     return e_l, phi, b_w, b_r
 
 
-@dataclass(slots=True)
 class GeneratorOutput:
     """Reference trajectory handed to the adaptive controller at one tick."""
 
-    q_d: list[float]
-    qd_d: list[float]
-    qdd_d: list[float]
-    r: list[float]
+    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
+    # interpreted Python (~0.3 us per object; built twice per tick and side)
+    __slots__ = ("q_d", "qd_d", "qdd_d", "r")
+
+    def __init__(self, q_d: list[float], qd_d: list[float], qdd_d: list[float],
+                 r: list[float]) -> None:
+        self.q_d = q_d
+        self.qd_d = qd_d
+        self.qdd_d = qdd_d
+        self.r = r
 
 
 class TrajectoryGenerator:

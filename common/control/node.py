@@ -21,7 +21,7 @@ replicas do the same, so the pair stays consistent from the first tick.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, ClassVar
 
 from mypy_extensions import mypyc_attr
 
@@ -56,53 +56,121 @@ class NodeConfig:
             raise ValueError(f"role must be one of {ROLES}, got {self.role!r}")
 
 
-@dataclass(slots=True)
 class PeerSample:
     """The newest message received from the other side, as the node needs it."""
 
-    k: int  # the peer's tick index of the sample
-    r: list[float]
-    tau: list[float]  # the peer's raw external torque: tau_op (master) / tau_env (slave)
-    n: int  # measured age of the sample at this tick, in ticks
-    peer_delay_steps: int  # delay the peer measured for our messages (-1: none yet)
-    playout: list[int] | None = None  # the peer's playout schedule [before, after, tick]
-    x: dict[str, list[float]] | None = None  # a non-paper scheme's payload (its ``sends``)
+    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
+    # interpreted Python (~0.3 us per object; built twice per tick and side)
+    FIELDS: ClassVar[tuple[str, ...]] = ("k", "r", "tau", "n", "peer_delay_steps", "playout",
+                                         "x")
+    __slots__ = FIELDS
+
+    def __init__(self, k: int, r: list[float], tau: list[float], n: int,
+                 peer_delay_steps: int, playout: list[int] | None = None,
+                 x: dict[str, list[float]] | None = None) -> None:
+        self.k = k  # the peer's tick index of the sample
+        self.r = r
+        self.tau = tau  # the peer's raw external torque: tau_op (master) / tau_env (slave)
+        self.n = n  # measured age of the sample at this tick, in ticks
+        self.peer_delay_steps = peer_delay_steps  # the peer's delay for ours (-1: none yet)
+        self.playout = playout  # the peer's playout schedule [before, after, tick]
+        self.x = x  # a non-paper scheme's payload (its ``sends``)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, PeerSample) and _fields(self) == _fields(other)
+
+    def __repr__(self) -> str:
+        return _repr(self)
 
 
-@dataclass(slots=True)
 class Outgoing:
-    k: int
-    r: list[float]
-    tau: list[float]
-    q_d: list[float]
-    qd_d: list[float]
-    peer_delay_steps: int
-    playout: list[int] | None = None  # our playout schedule, set by the receive path
-    x: dict[str, list[float]] | None = None  # a non-paper scheme's payload (its ``sends``)
+    """What a node sends at one tick (:meth:`TeleopNode.begin_tick`)."""
+
+    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
+    # interpreted Python (~0.3 us per object; built twice per tick and side)
+    FIELDS: ClassVar[tuple[str, ...]] = ("k", "r", "tau", "q_d", "qd_d", "peer_delay_steps",
+                                         "playout", "x")
+    __slots__ = FIELDS
+
+    def __init__(self, k: int, r: list[float], tau: list[float], q_d: list[float],
+                 qd_d: list[float], peer_delay_steps: int, playout: list[int] | None = None,
+                 x: dict[str, list[float]] | None = None) -> None:
+        self.k = k
+        self.r = r
+        self.tau = tau
+        self.q_d = q_d
+        self.qd_d = qd_d
+        self.peer_delay_steps = peer_delay_steps
+        self.playout = playout  # our playout schedule, set by the receive path
+        self.x = x  # a non-paper scheme's payload (its ``sends``)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Outgoing) and _fields(self) == _fields(other)
+
+    def __repr__(self) -> str:
+        return _repr(self)
 
 
-class TickRecord(NamedTuple):
+def _fields(obj: Any) -> dict[str, Any]:
+    """The values of a record class's ``FIELDS``, by name (for ``==`` and repr)."""
+    return {name: getattr(obj, name) for name in type(obj).FIELDS}
+
+
+def _repr(obj: Any) -> str:
+    return f"{type(obj).__name__}(" + ", ".join(
+        f"{k}={v!r}" for k, v in _fields(obj).items()) + ")"
+
+
+class TickRecord:
     """Everything the node computed at one tick (what gets logged).
 
-    A NamedTuple: cheap to build on the 1 kHz path and to ship in batches to a writer.
+    Fields, in order (:data:`TickRecord.FIELDS`): k, q, qd, tau_ext, tau_cmd, e, q_d,
+    qd_d, qdd_d, r, rhat, replica, n, n_replica, sample_k, theta_hat. A plain class with
+    the two NamedTuple methods the programs use (``_replace``, ``_asdict``): compiled, a
+    NamedTuple's constructor stays interpreted Python (built twice per tick).
     """
 
-    k: int
-    q: list[float]
-    qd: list[float]
-    tau_ext: list[float]
-    tau_cmd: list[float]
-    e: list[float]
-    q_d: list[float]
-    qd_d: list[float]
-    qdd_d: list[float]
-    r: list[float]
-    rhat: list[float]
-    replica: list[float]
-    n: int
-    n_replica: int
-    sample_k: int
-    theta_hat: list[float]
+    FIELDS: ClassVar[tuple[str, ...]] = (
+        "k", "q", "qd", "tau_ext", "tau_cmd", "e", "q_d", "qd_d", "qdd_d", "r", "rhat",
+        "replica", "n", "n_replica", "sample_k", "theta_hat")
+    __slots__ = FIELDS
+
+    def __init__(self, k: int, q: list[float], qd: list[float], tau_ext: list[float],
+                 tau_cmd: list[float], e: list[float], q_d: list[float], qd_d: list[float],
+                 qdd_d: list[float], r: list[float], rhat: list[float], replica: list[float],
+                 n: int, n_replica: int, sample_k: int, theta_hat: list[float]) -> None:
+        self.k = k
+        self.q = q
+        self.qd = qd
+        self.tau_ext = tau_ext
+        self.tau_cmd = tau_cmd
+        self.e = e
+        self.q_d = q_d
+        self.qd_d = qd_d
+        self.qdd_d = qdd_d
+        self.r = r
+        self.rhat = rhat
+        self.replica = replica
+        self.n = n
+        self.n_replica = n_replica
+        self.sample_k = sample_k
+        self.theta_hat = theta_hat
+
+    def _asdict(self) -> dict[str, Any]:
+        """The fields by name, in order."""
+        return _fields(self)
+
+    def _replace(self, **changes: Any) -> TickRecord:
+        """A copy with the given fields changed."""
+        values = self._asdict()
+        values.update(changes)
+        return TickRecord(**values)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, TickRecord) and _fields(self) == _fields(other)
+
+    def __repr__(self) -> str:
+        return _repr(self)
 
 
 @mypyc_attr(allow_interpreted_subclasses=True)  # subclassed in plain Python
