@@ -53,6 +53,7 @@ MODULES = (
     "common.control.predictors.conventional",
     "common.control.predictors.none",
     "common.control.node",
+    "common.control.schemes.paper",
     "common.world.sim_arm",
     "common.world.side",
     "common.net.lockstep_channel",

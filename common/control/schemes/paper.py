@@ -17,6 +17,9 @@ the synchronized law (11)(12) without delay.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import ClassVar
+
+from mypy_extensions import mypyc_attr
 
 from common.control.node import NodeConfig, TeleopNode
 from common.control.schemes.base import Scheme, SchemeConfig
@@ -25,25 +28,39 @@ from common.control.schemes.base import Scheme, SchemeConfig
 V1_FIELDS = ("r", "q_d", "qd_d", "tau", "q", "qd")
 
 
+@mypyc_attr(native_class=False)  # a plain dataclass, like the SchemeConfig it extends
 @dataclass(frozen=True)
 class PaperConfig(SchemeConfig):
     """No options of its own: the predictor comes from ``--predictor``."""
 
 
-class PaperScheme(TeleopNode, Scheme):
-    """The paper's controller (a :class:`TeleopNode`), declared as a scheme."""
+class PaperScheme(TeleopNode):
+    """The paper's controller (a :class:`TeleopNode`), declared as a scheme.
 
-    kind = "paper"
-    config_cls = PaperConfig
-    wire_version = 1
-    sends = {"master": V1_FIELDS, "slave": V1_FIELDS}
-    review_features = frozenset({"prediction", "generator", "replica"})
+    A :class:`Scheme` by registration (``Scheme.register`` below), not by inheritance, so
+    that the compiled build keeps it a compiled class: as a plain-Python subclass of the
+    node, every call into the node, and the node's calls of its own methods, went through
+    Python's attribute lookup. It declares the scheme interface's attributes itself."""
 
-    def __init__(self, config: PaperConfig, node_cfg: NodeConfig) -> None:
+    kind: ClassVar[str] = "paper"
+    config_cls: ClassVar[type[SchemeConfig]] = PaperConfig
+    wire_version: ClassVar[int] = 1
+    sends: ClassVar[dict[str, tuple[str, ...]]] = {"master": V1_FIELDS, "slave": V1_FIELDS}
+    diagnostics: ClassVar[dict[str, tuple[str, ...]]] = {"master": (), "slave": ()}
+    review_features: ClassVar[frozenset[str]] = frozenset({"prediction", "generator",
+                                                           "replica"})
+    zero_delay_link: ClassVar[bool] = False
+
+    def __init__(self, config: SchemeConfig, node_cfg: NodeConfig) -> None:
         TeleopNode.__init__(self, node_cfg)
         self.config = config
 
+    def diagnostic_values(self) -> list[float]:
+        """No per-tick diagnostics (``/<role>/scheme`` is not written)."""
+        return []
 
+
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class IdealConfig(SchemeConfig):
     """No options: the paper's master and slave on a zero-delay lossless link."""
@@ -52,9 +69,12 @@ class IdealConfig(SchemeConfig):
 class IdealScheme(PaperScheme):
     """``paper`` at zero delay with rhat = the newest peer value (the reference run)."""
 
-    kind = "ideal"
-    config_cls = IdealConfig  # type: ignore[assignment]
-    zero_delay_link = True
+    kind: ClassVar[str] = "ideal"
+    config_cls: ClassVar[type[SchemeConfig]] = IdealConfig
+    zero_delay_link: ClassVar[bool] = True
 
-    def __init__(self, config: IdealConfig, node_cfg: NodeConfig) -> None:  # type: ignore[override]
+    def __init__(self, config: SchemeConfig, node_cfg: NodeConfig) -> None:
         super().__init__(config, replace(node_cfg, predictor="none", nominal_peer_delay_steps=0))
+
+
+Scheme.register(PaperScheme)  # IdealScheme with it, as its subclass
