@@ -12,6 +12,7 @@ computed from those files by ``common.review.report``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -107,7 +108,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
     # a progress bar on a terminal; one line per update into a file or a pipe
     cr, end = ("\r", "") if progress and sys.stderr.isatty() else ("", "\n")
     if cpus is not None:
-        os.sched_setaffinity(0, cpus[0])
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus[0])
     t0 = time.perf_counter()
     try:
         for k in range(n_ticks):
@@ -155,7 +157,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
         if sink is not None:
             sink.close()
         if affinity is not None:
-            os.sched_setaffinity(0, affinity)
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, affinity)
         master.close()
         slave.close()
     wall = time.perf_counter() - t0

@@ -23,8 +23,7 @@ from common.control.params import ControlParams
 class ControlOutput:
     """The controller's output at one tick."""
 
-    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
-    # interpreted Python (~0.3 us per object; built twice per tick and side)
+    # a plain class, as the other per-tick records (see common.control.node)
     __slots__ = ("tau", "e")
 
     def __init__(self, tau: list[float], e: list[float]) -> None:

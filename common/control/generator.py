@@ -42,8 +42,7 @@ def zoh_coefficients(lam: float, a: float, dt: float) -> tuple[float, float, flo
 class GeneratorOutput:
     """Reference trajectory handed to the adaptive controller at one tick."""
 
-    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
-    # interpreted Python (~0.3 us per object; built twice per tick and side)
+    # a plain class, as the other per-tick records (see common.control.node)
     __slots__ = ("q_d", "qd_d", "qdd_d", "r")
 
     def __init__(self, q_d: list[float], qd_d: list[float], qdd_d: list[float],

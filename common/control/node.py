@@ -56,11 +56,15 @@ class NodeConfig:
             raise ValueError(f"role must be one of {ROLES}, got {self.role!r}")
 
 
+# The per-tick records (PeerSample, Outgoing, TickRecord, and GeneratorOutput and
+# ControlOutput of the generator and the controller) are plain classes, not dataclasses
+# or NamedTuples: compiled, their generated constructors would stay interpreted Python
+# (~0.3 us per object, eight objects per tick).
+
+
 class PeerSample:
     """The newest message received from the other side, as the node needs it."""
 
-    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
-    # interpreted Python (~0.3 us per object; built twice per tick and side)
     FIELDS: ClassVar[tuple[str, ...]] = ("k", "r", "tau", "n", "peer_delay_steps", "playout",
                                          "x")
     __slots__ = FIELDS
@@ -86,8 +90,6 @@ class PeerSample:
 class Outgoing:
     """What a node sends at one tick (:meth:`TeleopNode.begin_tick`)."""
 
-    # a plain class, not a dataclass: compiled, a dataclass's generated __init__ stays
-    # interpreted Python (~0.3 us per object; built twice per tick and side)
     FIELDS: ClassVar[tuple[str, ...]] = ("k", "r", "tau", "q_d", "qd_d", "peer_delay_steps",
                                          "playout", "x")
     __slots__ = FIELDS
@@ -125,9 +127,8 @@ class TickRecord:
     """Everything the node computed at one tick (what gets logged).
 
     Fields, in order (:data:`TickRecord.FIELDS`): k, q, qd, tau_ext, tau_cmd, e, q_d,
-    qd_d, qdd_d, r, rhat, replica, n, n_replica, sample_k, theta_hat. A plain class with
-    the two NamedTuple methods the programs use (``_replace``, ``_asdict``): compiled, a
-    NamedTuple's constructor stays interpreted Python (built twice per tick).
+    qd_d, qdd_d, r, rhat, replica, n, n_replica, sample_k, theta_hat; with the two
+    NamedTuple methods the programs use (``_replace``, ``_asdict``).
     """
 
     FIELDS: ClassVar[tuple[str, ...]] = (

@@ -14,15 +14,15 @@ environment reports contact). If the engine dies, the children see end-of-file o
 pipes and finish their files.
 
 Why two: the writers' Python was the run's bottleneck with one writer. Each writes its
-file in its own thread (:class:`common.logs.mcap_log.InlineMcapLog`): ~0.14 s of CPU per
-side for paper-sim's 15 s, ~3 us per message of which zstd is ~0.6 us, where a queue and a
-parsing writer thread (``McapLog``) cost ~4.5 us.
+file in its own thread (:class:`common.logs.mcap_log.InlineMcapLog`): 0.13-0.14 s of CPU
+per side for paper-sim's 15 s, ~2.7 us per message of which zstd is ~0.6 us, where
+``McapLog``'s queue and parsing writer thread cost ~4.5 us.
 
 Where they run: on a machine with two CPUs or more the engine keeps the CPU it runs on
 (:func:`split_cpus`, pinned by ``common.lockstep.run_lockstep`` for the run) and the
 writers run on the others, at nice 5. Left to the scheduler, a writer woken by a batch
-often took the engine's CPU for a moment (``teleop bench sim`` with logging on, 2 vCPUs:
-31-34 us/tick unpinned, 27-28 pinned).
+often took the engine's CPU for a moment (``teleop bench sim`` with logging on, 2 vCPUs,
+when this was added: 31-34 us/tick unpinned, 27-28 pinned).
 """
 from __future__ import annotations
 
@@ -39,7 +39,8 @@ from typing import Any
 from common.control.node import TickRecord
 
 ROLES = ("master", "slave")
-_STAT_PROCESSOR = 36  # /proc/<pid>/stat: "processor" (field 39) after the ")" of the name
+_STAT_PROCESSOR = 36  # /proc/thread-self/stat: "processor" (field 39), counted after the
+# ")" that ends the thread's name
 EVENT_MARK = b"E"  # one byte: never a batch of ticks; the next message is an event
 ROW = 29  # floats per TickRecord of a 2-joint node
 
@@ -82,7 +83,8 @@ def _worker(conn: Any, out_dir: str, role: str, metadata: dict[str, str], dt: fl
 
     with contextlib.suppress(OSError):
         os.nice(5)  # as the real-time writer: the engine comes first
-        if cpus:
+    if cpus:
+        with contextlib.suppress(OSError):
             os.sched_setaffinity(0, cpus)
     log = InlineMcapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata)
     node_log, pose_log = NodeLogger(log, role), PoseLogger(log, role)
