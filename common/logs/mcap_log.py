@@ -334,7 +334,7 @@ class _FileWriter:
         """Append one message at log time ``t`` to the open chunk, in the caller's order.
 
         The path of a caller that owns the file in one thread and writes in log-time order
-        (:class:`InlineMcapLog`): no wire records to parse and no reorder window, ~0.3 us
+        (:class:`InlineMcapLog`): no wire records to parse and no reorder window, ~0.7 us
         per message where :meth:`feed` costs ~1.5 us. A log time older than the newest
         written is clamped to it, as in :meth:`feed`. Do not mix with :meth:`feed`."""
         if cid not in self._channels:
