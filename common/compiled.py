@@ -154,10 +154,20 @@ def _decide(here: Path) -> tuple[str, str, bool]:
         recorded = None
     if not isinstance(recorded, dict) or set(recorded) != set(MODULES):
         return "python", f"common/{MANIFEST} missing or not of this build", False
-    changed = [m for m, digest in source_hashes().items() if recorded[m] != digest]
+    changed = [m for m in MODULES if recorded[m] != _digest(source_path(m))]
     if not changed:
         return "compiled", "mypyc build matches its sources", False
-    return "python", f"{source_path(changed[0]).relative_to(ROOT)} changed since the build", True
+    path = source_path(changed[0])
+    what = "changed since the build" if path.exists() else "missing (deleted since the build)"
+    return "python", f"{path.relative_to(ROOT)} {what}", True
+
+
+def _digest(path: Path) -> str | None:
+    """SHA-256 of a file, None if it cannot be read."""
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 def select_build() -> str:

@@ -106,6 +106,13 @@ def test_an_edited_source_is_run_from_source_and_says_so(tmp_path: Path) -> None
     warnings = [line for line in proc.stderr.splitlines() if line.startswith("teleop:")]
     assert len(warnings) == 1 and "pure-Python sources" in warnings[0], proc.stderr
 
+    # a source deleted since the build (a partial copy): importing the rest still works
+    (tmp_path / "common" / "logs" / "lockstep_log.py").unlink()
+    proc = _run(_WHICH, {}, cwd=tmp_path, pythonpath=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert info["build"] == "python" and "lockstep_log.py missing" in info["build_reason"]
+
     (tmp_path / "common" / compiled.MANIFEST).unlink()  # a partial or foreign build
     info = json.loads(_run(_WHICH, {}, cwd=tmp_path, pythonpath=tmp_path).stdout)
     assert info["build"] == "python" and "missing" in info["build_reason"]

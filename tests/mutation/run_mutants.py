@@ -33,8 +33,17 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 PRODUCT = ("common", "master_app", "slave_app", "netem")  # where snippets are searched
-IGNORE = shutil.ignore_patterns(".git", ".venv", "build", "__pycache__", "*.egg-info",
-                                ".pytest_cache", ".ruff_cache", "logs")
+_IGNORE_ANYWHERE = shutil.ignore_patterns(".git", ".venv", "__pycache__", "*.egg-info",
+                                          ".pytest_cache", ".ruff_cache", ".mypy_cache")
+_IGNORE_AT_ROOT = {"build", "logs"}  # the run logs and the build tree, not common/logs
+
+
+def _ignored(directory: str, names: list[str]) -> set[str]:
+    """What the copy of the tree leaves out."""
+    ignored = set(_IGNORE_ANYWHERE(directory, names))
+    if Path(directory).resolve() == ROOT:
+        ignored |= _IGNORE_AT_ROOT & set(names)
+    return ignored
 
 
 @dataclass(frozen=True)
@@ -127,7 +136,7 @@ def locate(tree: Path, m: Mutant) -> Path:
 
 def copy_tree(dest: Path) -> Path:
     tree = dest / "tree"
-    shutil.copytree(ROOT, tree, ignore=IGNORE)
+    shutil.copytree(ROOT, tree, ignore=_ignored)
     (tree / "logs").mkdir(exist_ok=True)
     return tree
 
