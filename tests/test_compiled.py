@@ -96,7 +96,8 @@ def test_an_edited_source_is_run_from_source_and_says_so(tmp_path: Path) -> None
     assert info["node"].startswith(str(tmp_path))  # the copy, not the install
 
     generator = tmp_path / "common" / "control" / "generator.py"
-    generator.write_text(generator.read_text() + "\n# a researcher's edit\n")
+    original = generator.read_text()
+    generator.write_text(original + "\n# a researcher's edit\n")
     proc = _run(_WHICH, {}, cwd=tmp_path, pythonpath=tmp_path)
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout)
@@ -107,6 +108,7 @@ def test_an_edited_source_is_run_from_source_and_says_so(tmp_path: Path) -> None
     assert len(warnings) == 1 and "pure-Python sources" in warnings[0], proc.stderr
 
     # a source deleted since the build (a partial copy): importing the rest still works
+    generator.write_text(original)
     (tmp_path / "common" / "logs" / "lockstep_log.py").unlink()
     proc = _run(_WHICH, {}, cwd=tmp_path, pythonpath=tmp_path)
     assert proc.returncode == 0, proc.stderr
