@@ -153,6 +153,14 @@ def test_up_paper_short_with_malformed_injection(tmp_path: Path) -> None:
     if missed > 0.05 or spread > 0.05:
         pytest.skip(f"premise of Lemma 2/3 not met on this machine during the run: "
                     f"{missed:.1%} ticks missed, delay p99 - p50 = {spread * 1e3:.0f} ms")
+    # ... nor after a stall of the loops long enough for the link watchdog (50 ms) to put
+    # the arms in safe mode, which restarts the generators. A loss without such a stall
+    # is not excused: the injected junk must never silence the link.
+    stall_ms = max(m["loop"][role]["lateness_max_us"] for role in ("master", "slave")) / 1e3
+    losses = sum(m["realtime"]["peer_lost_events"].values())
+    if losses and stall_ms >= 40:
+        pytest.skip(f"premise of Lemma 2/3 not met on this machine during the run: the "
+                    f"loops stalled {stall_ms:.0f} ms and the peer was lost {losses} time(s)")
     sc = load_scenario("paper-sim", SETS)
     b = scenario_bounds(sc)
     # Lemma 2 and Lemma 3 hold over the network
