@@ -5,8 +5,9 @@ group when mypyc (a build requirement) and a C compiler are available. Every ext
 optional: if compiling fails, the install goes on with the pure-Python sources, which is
 also what ``TELEOP_PURE_PYTHON=1 pip install ...`` asks for. The C compiler may not fuse a
 multiply and an add (``-ffp-contract=off``): the compiled arithmetic is then the sources'
-to the last bit on every CPU, not only on those without FMA instructions. After a complete build the
-manifest of the compiled sources is written beside them (see :mod:`common.compiled`).
+to the last bit on every CPU, not only on those without FMA instructions. After a
+complete build the manifest of the compiled sources is written beside them (see
+:mod:`common.compiled`).
 """
 
 from __future__ import annotations

@@ -18,11 +18,11 @@ because of an edit. The group is all or nothing because compiled modules call ea
 other directly, not through the import system.
 
 The real-time programs (master, slave, relay) run their sources unless
-``TELEOP_PURE_PYTHON=0``: in this round's ``teleop up`` runs of paper-sim, 9 of 22 with
-compiled programs were invalid (a stall of 43-216 ms of every process at once), against 1
-of 15 from the sources, with no cause found, and their loop and transport figures gained
-nothing measurable. The lock-step engine, where the compiled build is measured exact and 1.6x
-faster, uses it.
+``TELEOP_PURE_PYTHON=0``: in the ``teleop up`` runs of paper-sim of the round that added
+the compiled build, 9 of 22 with compiled programs were invalid (a stall of 43-216 ms of
+every process at once), against 1 of 15 from the sources, and their loop and transport
+figures gained nothing measurable. The lock-step engine, where the compiled build is
+measured exact and about twice as fast, uses it.
 
 This module imports only the standard library: ``setup.py`` loads it on its own.
 """
@@ -85,8 +85,12 @@ def source_path(module: str, root: Path = ROOT) -> Path:
 
 
 def source_hashes(modules: Sequence[str] = MODULES, root: Path = ROOT) -> dict[str, str]:
-    """SHA-256 of each module's source, by module name."""
-    return {m: hashlib.sha256(source_path(m, root).read_bytes()).hexdigest() for m in modules}
+    """SHA-256 of each module's source, by module name (what the build records)."""
+    return {m: _sha256(source_path(m, root)) for m in modules}
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def orphan_extensions(root: Path = ROOT) -> list[Path]:
@@ -163,9 +167,9 @@ def _decide(here: Path) -> tuple[str, str, bool]:
 
 
 def _digest(path: Path) -> str | None:
-    """SHA-256 of a file, None if it cannot be read."""
+    """SHA-256 of a file, None if it cannot be read (a deleted source)."""
     try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
+        return _sha256(path)
     except OSError:
         return None
 

@@ -178,12 +178,13 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
     overrides = ["link.m2s.delay_ms=0", "link.s2m.delay_ms=0"]
     floor_n = int(min(5.0, max(1.0, duration / 3)) * 1000)
 
+    floors: list[dict[str, Any]] = []  # the transport's, before and after the run
+    loop_floors: list[dict[str, Any]] = []  # the loops', likewise
+
     def measure_floors() -> None:
         floors.append(measure_floor(floor_n, lowlatency=lowlatency, rt_priority=rt_priority))
         loop_floors.append(measure_loop_floor(floor_n / 1000, rt_priority, spin_us))
 
-    floors: list[dict[str, Any]] = []
-    loop_floors: list[dict[str, Any]] = []
     if transport_floor:
         measure_floors()
     before = cpu_times()
