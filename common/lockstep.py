@@ -22,7 +22,7 @@ from pathlib import Path
 from common.compiled import build_info
 from common.control.node import Outgoing, PeerSample
 from common.control.peer_input import PeerInput
-from common.logs.lockstep_log import LockstepLogSink, split_cpus
+from common.logs.lockstep_log import LockstepLogSink, split_cpus, start_writers
 from common.net.lockstep_channel import LockstepChannel
 from common.review.run_scenario import SCENARIO_TOML_KEY, scenario_toml, scheme_metadata
 from common.scenario import Scenario
@@ -71,6 +71,8 @@ class _Receiver:
 def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
                  progress: bool = False) -> LockstepResult:
     """Run a scenario in lock-step; write MCAP logs into ``out_dir`` (None: no logs)."""
+    if out_dir is not None:
+        start_writers()  # they start up while the arms and nodes are built
     p = scenario.control
     dt = p.dt
     n_ticks = scenario.n_ticks

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from common.logs.mcap_read import read_mcap
 
@@ -26,9 +27,10 @@ def test_lockstep_sink_logs_every_record_value_exactly(tmp_path: Path) -> None:
 
     keys = ("in_contact", "force")
     sink = LockstepLogSink(tmp_path, {r: {"program": r} for r in ("master", "slave")}, 1e-3,
-                           keys, batch=7)  # batches of 7 ticks: full ones and a partial one
+                           keys, batch=2)  # batches of 2 ticks: 20, more than the ring's
+    assert sink._slots < 20  # slots, so the ring wraps around
     ticks = [(record(k), record(k), {"in_contact": float(k % 2), "force": rng.random()})
-             for k in range(40)]
+             for k in range(41)]  # and a partial batch at the end
     for rec_m, rec_s, contact in ticks:
         sink.add(rec_m, rec_s, contact)
     sink.close()
@@ -73,8 +75,8 @@ def test_writers_run_beside_the_engine_and_the_engine_gets_its_cpus_back(
                            writer_cpus=writers)
     try:
         deadline = time.monotonic() + 10.0
-        for proc in sink._procs:  # each sets its affinity as it starts
-            while os.sched_getaffinity(proc.pid) != writers:
+        for writer in sink._writers.pair:  # each sets its affinity as it opens its file
+            while os.sched_getaffinity(writer.proc.pid) != writers:
                 assert time.monotonic() < deadline, "a writer did not move to its CPUs"
                 time.sleep(0.01)
     finally:
@@ -83,3 +85,79 @@ def test_writers_run_beside_the_engine_and_the_engine_gets_its_cpus_back(
     run_lockstep(sc, "proposed", tmp_path / "run")
     assert os.sched_getaffinity(0) == mine
     assert read_mcap(tmp_path / "run" / "slave.mcap").complete
+
+
+def _sink(out: Path, **kwargs: Any) -> Any:
+    from common.logs.lockstep_log import LockstepLogSink
+
+    return LockstepLogSink(out, {r: {"program": r} for r in ("master", "slave")}, 1e-3,
+                           **kwargs)
+
+
+def _pids(sink: Any) -> list[int]:
+    return [w.proc.pid for w in sink._writers.pair]
+
+
+def test_writers_serve_run_after_run_and_a_dead_one_is_replaced(tmp_path: Path) -> None:
+    """The writer processes stay for the engine's next run (their start-up is paid once);
+    one that died between runs is replaced, and each run's files are complete."""
+    import os
+    import signal
+    import time
+
+    first = _sink(tmp_path / "a")
+    first_pids = _pids(first)
+    first.close()
+    second = _sink(tmp_path / "b")
+    assert _pids(second) == first_pids
+    second.close()
+    os.kill(first_pids[1], signal.SIGKILL)
+    deadline = time.monotonic() + 10
+    while second._writers.alive():
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    third = _sink(tmp_path / "c")
+    assert set(_pids(third)).isdisjoint(first_pids)
+    third.close()
+    for run in ("a", "b", "c"):
+        for role in ("master", "slave"):
+            assert read_mcap(tmp_path / run / f"{role}.mcap").complete
+
+
+def test_a_forked_engine_starts_its_own_writers(tmp_path: Path) -> None:
+    """A process forked from an engine (a sweep's worker) must not write into its parent's
+    writers: it starts its own, and both runs' files come out complete."""
+    import os
+
+    parent = _sink(tmp_path / "parent")
+    parent_pids = _pids(parent)
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child reports through its exit status
+        code = 1
+        try:
+            child = _sink(tmp_path / "child")
+            ok = set(_pids(child)).isdisjoint(parent_pids)
+            child.close()
+            code = 0 if ok else 3
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    parent.close()
+    assert os.waitstatus_to_exitcode(status) == 0
+    for run in ("parent", "child"):
+        for role in ("master", "slave"):
+            assert read_mcap(tmp_path / run / f"{role}.mcap").complete
+
+
+def test_a_writer_that_cannot_write_its_file_is_one_clear_error(tmp_path: Path) -> None:
+    """A log directory that cannot be made (a file is in the way): the sink raises a
+    one-line error naming the writer, and the next sink works with fresh writers."""
+    import pytest
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(RuntimeError, match=r"lock-step log writer lockstep-log-\w+ failed"):
+        _sink(blocker / "logs")
+    sink = _sink(tmp_path / "ok")
+    sink.close()
+    assert read_mcap(tmp_path / "ok" / "slave.mcap").complete

@@ -1,17 +1,23 @@
-"""Logging for the lock-step engine: TickRecords shipped in batches to two writers.
+"""Logging for the lock-step engine: TickRecords packed into shared memory for two writers.
 
 A lock-step run produces ~90k log messages in well under a second. Building the JSON
 messages and the MCAP records costs more than the simulation itself, so the engine
-only packs each tick's two ``TickRecord``s as 2 x 29 float64 values into a buffer (one
+only packs each tick's two ``TickRecord``s as 2 x 29 float64 values (one
 ``struct.pack_into`` per tick, ~1.5 us; extending an ``array`` with the same values cost
 ~3.5 us, pickling the records ~16 us, marshalling them as tuples more than the array
-because holding a batch of records alive slows the engine's allocations) and ships the
-raw bytes every ``batch`` ticks over a pipe to each of two child processes, one per
-side. Each child rebuilds its side's records, expands them into the normal per-topic
-messages with the same ``NodeLogger`` the real-time programs use and writes
-``<role>.mcap`` (the slave's with the ``/slave/contact`` diagnostics when its
-environment reports contact). If the engine dies, the children see end-of-file on their
-pipes and finish their files.
+because holding a batch of records alive slows the engine's allocations) straight into
+a ring of shared memory, and every ``batch`` ticks tells each of two writer processes,
+one per side, where the batch is (16 bytes over a pipe; sending the batches themselves
+through the pipes copied each twice, ~8 ms of a paper-sim run). Each writer copies the
+batch out, releases its slot of the ring, rebuilds its side's records, expands them
+into the normal per-topic messages with the same ``NodeLogger`` the real-time programs
+use and writes ``<role>.mcap`` (the slave's with the ``/slave/contact`` diagnostics
+when its environment reports contact). If the engine dies, the writers see end-of-file
+on their pipes, finish their files and exit.
+
+The writers are fresh interpreters that serve run after run (:class:`_Writers`), not
+forks of the engine: a fork made the engine pay a page fault and a copy for each page
+it then wrote (~3000 per run).
 
 Why two: the writers' Python was the run's bottleneck with one writer. Each writes its
 file in its own thread (:class:`common.logs.mcap_log.InlineMcapLog`): 0.13-0.14 s of CPU
@@ -26,13 +32,18 @@ when this was added: 31-34 us/tick unpinned, 27-28 pinned).
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import json
-import multiprocessing as mp
+import mmap
 import os
 import struct
+import subprocess
 import sys
+import tempfile
+import time
 from array import array
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +54,13 @@ _STAT_PROCESSOR = 36  # /proc/thread-self/stat: "processor" (field 39), counted 
 # ")" that ends the thread's name
 EVENT_MARK = b"E"  # one byte: never a batch of ticks; the next message is an event
 ROW = 29  # floats per TickRecord of a 2-joint node
+WRITER_MODULE = "common.logs.lockstep_writer"  # run as ``python -m``: a writer process
+RING_BYTES = 4 << 20  # the shared ring of packed ticks
+RING_DATA = 4096  # its first page: each writer's release counter (``RELEASED``)
+RING_SLOTS = 8  # at most: batches in flight (~45 ms of the engine at 250 ticks each)
+RELEASED = struct.Struct("=Q")  # batches of this run a writer has copied out of the ring
+BATCH = struct.Struct("=QQ")  # a batch's (start, size) in the ring, in bytes
+_TREE = str(Path(__file__).resolve().parents[2])  # the directory holding ``common``
 
 
 def record_from_row(v: list[float]) -> TickRecord:
@@ -68,31 +86,69 @@ def split_cpus() -> tuple[set[int], set[int]] | None:
     return {here}, cpus - {here}
 
 
-def _worker(conn: Any, out_dir: str, role: str, metadata: dict[str, str], dt: float,
-            layout: tuple[int, int, int, int, int], contact_keys: tuple[str, ...],
-            scheme_keys: tuple[str, ...], cpus: set[int] | None) -> None:
-    """Child process: one side's records of the packed ticks into ``<role>.mcap``.
+def serve(cmd_fd: int, back_fd: int, ring_fd: int, ring_bytes: int, index: int) -> None:
+    """A writer process's main loop (:mod:`common.logs.lockstep_writer`): one file per run.
+
+    Each run on ``cmd_fd`` is a JSON header (the keyword arguments of :func:`_write_run`),
+    then its batches (where in the shared ring: ``BATCH``) and events, then an empty
+    message. On ``back_fd`` the writer says ``b"r"`` once the file is open and ``b"d"``
+    once it is complete; the fsync follows while the engine goes on. ``index``: which
+    release counter of the ring is this writer's. End of file on ``cmd_fd`` (the engine's
+    process is gone) ends the process, after finishing an open file. Ctrl-C is left to
+    the engine, whose ``close`` finishes the run."""
+    import signal
+
+    from common.logs.mcap_log import fsync_path
+
+    with contextlib.suppress(ValueError, OSError):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        os.nice(5)  # as the real-time writer: the engine comes first
+    conn, back = Connection(cmd_fd, writable=False), Connection(back_fd, readable=False)
+    ring = mmap.mmap(ring_fd, ring_bytes)
+    try:
+        while True:
+            try:
+                header = conn.recv_bytes()
+            except EOFError:
+                return
+            path = _write_run(conn, back, ring, index, **json.loads(header))
+            with contextlib.suppress(OSError):  # the engine may be gone
+                back.send_bytes(b"d")
+            fsync_path(path)
+    finally:
+        conn.close()
+        back.close()
+        ring.close()
+
+
+def _write_run(conn: Any, back: Any, ring: mmap.mmap, index: int, out_dir: str, role: str,
+               metadata: dict[str, str], dt: float, layout: list[int],
+               contact_keys: list[str], scheme_keys: list[str],
+               cpus: list[int] | None) -> Path:
+    """One side's records of one run's packed ticks into ``<out_dir>/<role>.mcap``.
 
     ``layout`` = (stride, record offset, contact offset, scheme offset, scheme length) in
     floats of each packed tick (:meth:`LockstepLogSink.add`); ``contact_keys`` is empty
-    on the master; ``cpus``: where to run (None: where the engine runs)."""
+    on the master; ``cpus``: where to run (None: anywhere). Each batch is copied out of
+    the ring and released (its counter, ``RELEASED``) before its messages are written."""
     from common.logs.contact_log import ContactLog
     from common.logs.foxglove_log import PoseLogger  # Foxglove 3D poses at 50 Hz
     from common.logs.mcap_log import InlineMcapLog
     from common.logs.topics import EVENT_SCHEMAS, NodeLogger, SchemeLogger
 
-    with contextlib.suppress(OSError):
-        os.nice(5)  # as the real-time writer: the engine comes first
     if cpus:
         with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, cpus)
+            os.sched_setaffinity(0, set(cpus))
     log = InlineMcapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata)
+    back.send_bytes(b"r")
     node_log, pose_log = NodeLogger(log, role), PoseLogger(log, role)
     contact = ContactLog(log) if contact_keys else None
-    scheme = SchemeLogger(log, role, scheme_keys) if scheme_keys else None
+    scheme = SchemeLogger(log, role, tuple(scheme_keys)) if scheme_keys else None
     stride, at_rec, at_contact, at_scheme, n_scheme = layout
     end_rec, end_contact = at_rec + ROW, at_contact + len(contact_keys)
     event_channels: dict[str, int] = {}
+    released = 0
     try:
         while True:
             try:
@@ -109,8 +165,11 @@ def _worker(conn: Any, out_dir: str, role: str, metadata: dict[str, str], dt: fl
                                                         str(schema["title"]), schema)
                 log.write(event_channels[topic], t_ns, msg)
                 continue
+            start, size = BATCH.unpack(data)
             values = array("d")
-            values.frombytes(data)
+            values.frombytes(ring[start:start + size])
+            released += 1
+            RELEASED.pack_into(ring, index * RELEASED.size, released)
             flat = values.tolist()
             for i in range(0, len(flat), stride):
                 rec = record_from_row(flat[i + at_rec:i + end_rec])
@@ -125,18 +184,149 @@ def _worker(conn: Any, out_dir: str, role: str, metadata: dict[str, str], dt: fl
                 if scheme is not None:
                     scheme.write(k, t, t_ns, flat[i + at_scheme:i + at_scheme + n_scheme])
     finally:
-        log.close()
-        conn.close()
+        log.close(sync=False)
+    return log.path
 
 
-def _grow_pipe(fd: int, size: int = 1 << 20) -> None:
-    """Enlarge the pipe buffer (Linux) so a batch never blocks the engine."""
-    try:
-        import fcntl
+class _Writer:
+    """A writer process (:func:`serve`) and its two pipes: commands and batches to it,
+    its ``r``/``d`` replies back."""
 
-        fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), size)
-    except (OSError, ImportError):
-        pass
+    def __init__(self, role: str, index: int, ring_fd: int) -> None:
+        self.role = role
+        self.index = index
+        self.name = f"lockstep-log-{role}"
+        env = dict(os.environ)  # the writer runs this tree, whatever its working directory
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, (_TREE, env.get("PYTHONPATH"))))
+        cmd_r, cmd_w = os.pipe()
+        back_r, back_w = os.pipe()
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", WRITER_MODULE, str(cmd_r), str(back_w), str(ring_fd),
+                 str(RING_BYTES), str(index)],
+                pass_fds=(cmd_r, back_w, ring_fd), stdin=subprocess.DEVNULL, env=env)
+        except BaseException:
+            os.close(cmd_w)
+            os.close(back_r)
+            raise
+        finally:
+            os.close(cmd_r)
+            os.close(back_w)
+        self.send = Connection(cmd_w, readable=False)
+        self.back = Connection(back_r, writable=False)
+
+    def reply(self, timeout: float) -> bytes | None:
+        """The writer's next message; b"" if it ended (its pipe closed), None if it said
+        nothing within ``timeout`` seconds."""
+        try:
+            if not self.back.poll(max(0.0, timeout)):
+                return None
+            return self.back.recv_bytes()
+        except (EOFError, OSError):
+            return b""
+
+    def stop(self, timeout: float) -> None:
+        """Close the pipes (the writer finishes its file and exits); wait up to
+        ``timeout`` seconds, then stop it."""
+        for conn in (self.send, self.back):
+            with contextlib.suppress(OSError):
+                conn.close()
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(1.0)
+
+
+class _Writers:
+    """The two writer processes of a lock-step run and the ring of shared memory they
+    read the packed ticks from; they serve run after run.
+
+    Fresh interpreters, not forks of the engine: a forked child shares the engine's memory
+    pages, and the engine's first write to each of them afterwards faults and copies it
+    (~3000 faults in a paper-sim run; 15-40 ms of a ~0.3 s run without logging when a
+    sleeping fork was beside it). Starting them costs ~0.15 s of imports, once per engine
+    process (:func:`_take_writers`). The ring: the engine packs the ticks straight into it
+    and sends each writer 16 bytes per batch; through the pipes, each batch was copied
+    twice (~70 us per copy, ~8 ms of a paper-sim run)."""
+
+    def __init__(self) -> None:
+        make_fd = getattr(os, "memfd_create", None)
+        if make_fd is not None:
+            self.ring_fd = make_fd("lockstep-log-ring")
+        else:  # pragma: no cover - not Linux: an unlinked temporary file
+            fd, name = tempfile.mkstemp(prefix="lockstep-log-ring-")
+            os.unlink(name)
+            self.ring_fd = fd
+        os.ftruncate(self.ring_fd, RING_BYTES)
+        self.ring = mmap.mmap(self.ring_fd, RING_BYTES)
+        self.busy = False
+        self.pair: list[_Writer] = []
+        try:
+            for index, role in enumerate(ROLES):
+                self.pair.append(_Writer(role, index, self.ring_fd))
+        except BaseException:
+            self.stop(1.0)
+            raise
+
+    def alive(self) -> bool:
+        return all(w.proc.poll() is None for w in self.pair)
+
+    def released(self, writer: _Writer) -> int:
+        """How many batches of this run ``writer`` has copied out of the ring."""
+        return int(RELEASED.unpack_from(self.ring, writer.index * RELEASED.size)[0])
+
+    def fail(self, writer: _Writer, what: str) -> RuntimeError:
+        """Drop these writers (they are stopped) and describe what went wrong."""
+        if _WRITERS.get(os.getpid()) is self:
+            del _WRITERS[os.getpid()]
+        self.stop(5.0)
+        return RuntimeError(f"lock-step log writer {writer.name} {what} "
+                            f"(exit {writer.proc.returncode})")
+
+    def stop(self, timeout: float) -> None:
+        for writer in self.pair:
+            writer.stop(timeout)
+        self.ring.close()
+        with contextlib.suppress(OSError):
+            os.close(self.ring_fd)
+
+
+#: the writers of each engine process, by pid (a forked child must not use its parent's)
+_WRITERS: dict[int, _Writers] = {}
+
+
+def start_writers() -> _Writers:
+    """This process's writers, started now if there are none (or one died), so that
+    their start-up overlaps the engine's own (``run_lockstep`` calls it first)."""
+    pid = os.getpid()
+    writers = _WRITERS.get(pid)
+    if writers is not None and (writers.busy or writers.alive()):
+        return writers
+    if writers is None:
+        atexit.register(_stop_writers)
+    else:
+        writers.stop(1.0)
+    writers = _WRITERS[pid] = _Writers()
+    return writers
+
+
+def _take_writers() -> _Writers:
+    """This process's idle writers for a run (a busy pair stays with the sink that has
+    it, and another one starts)."""
+    writers = start_writers()
+    if writers.busy:
+        writers = _WRITERS[os.getpid()] = _Writers()
+    writers.busy = True
+    return writers
+
+
+def _stop_writers() -> None:
+    """At exit: let this process's writers finish (their fsync) and exit."""
+    writers = _WRITERS.pop(os.getpid(), None)
+    if writers is not None:
+        writers.stop(10.0)
 
 
 class LockstepLogSink:
@@ -145,36 +335,47 @@ class LockstepLogSink:
     def __init__(self, out_dir: Path, metadata: dict[str, dict[str, str]], dt: float,
                  contact_keys: tuple[str, ...] = (), batch: int = 250,
                  scheme_keys: dict[str, tuple[str, ...]] | None = None,
-                 writer_cpus: set[int] | None = None) -> None:
-        method = "fork" if sys.platform.startswith("linux") else "spawn"
-        ctx: Any = mp.get_context(method)
+                 writer_cpus: set[int] | None = None, timeout: float = 60.0) -> None:
         keys = {role: tuple((scheme_keys or {}).get(role, ())) for role in ROLES}
         base = 2 * ROW + len(contact_keys)  # then the master's scheme values, the slave's
         stride = base + len(keys["master"]) + len(keys["slave"])
-        layouts = {"master": (stride, 0, base, base, len(keys["master"])),
-                   "slave": (stride, ROW, 2 * ROW, base + len(keys["master"]),
-                             len(keys["slave"]))}
-        self._send: dict[str, Any] = {}
-        self._procs: list[Any] = []
-        for role in ROLES:
-            recv, send = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_worker, name=f"lockstep-log-{role}", daemon=True,
-                               args=(recv, str(out_dir), role, metadata[role], dt,
-                                     layouts[role],
-                                     contact_keys if role == "slave" else (), keys[role],
-                                     writer_cpus))
-            proc.start()
-            recv.close()  # the child owns the receiving end
-            _grow_pipe(send.fileno())
-            self._send[role] = send
-            self._procs.append(proc)
-        self._contact_keys = contact_keys
+        layouts = {"master": [stride, 0, base, base, len(keys["master"])],
+                   "slave": [stride, ROW, 2 * ROW, base + len(keys["master"]),
+                             len(keys["slave"])]}
         tick = struct.Struct(f"={stride}d")  # as array("d")
         self._pack = tick.pack_into
         self._tick_bytes = tick.size
-        self._buf = bytearray(batch * tick.size)
-        self._off = 0
+        space = RING_BYTES - RING_DATA
+        self._slot_bytes = min(max(1, batch), space // 2 // tick.size) * tick.size
+        if not self._slot_bytes:  # two slots at least: one filling, one being read
+            raise ValueError(f"a tick of {stride} values does not fit the log's ring")
+        self._slots = min(RING_SLOTS, space // self._slot_bytes)
+        self._timeout = timeout
+        self._contact_keys = contact_keys
+        self._writers = _take_writers()
         self._closed = False
+        ring = self._ring = self._writers.ring
+        for w in self._writers.pair:
+            RELEASED.pack_into(ring, w.index * RELEASED.size, 0)
+        self._send = {w.role: w.send for w in self._writers.pair}
+        self._shipped = 0  # batches sent this run
+        self._start = self._at = RING_DATA  # the open batch: its start, where the next goes
+        self._end = RING_DATA + self._slot_bytes
+        for w in self._writers.pair:
+            role = w.role
+            job = {"out_dir": str(out_dir), "role": role, "metadata": metadata[role],
+                   "dt": dt, "layout": layouts[role],
+                   "contact_keys": list(contact_keys) if role == "slave" else [],
+                   "scheme_keys": list(keys[role]),
+                   "cpus": None if writer_cpus is None else sorted(writer_cpus)}
+            w.send.send_bytes(json.dumps(job).encode())
+        deadline = time.monotonic() + timeout
+        for w in self._writers.pair:  # the files are open: nothing shipped waits for imports
+            said = w.reply(deadline - time.monotonic())
+            if said != b"r":
+                self._closed = True
+                raise self._writers.fail(w, "did not start in time" if said is None
+                                         else "failed")
 
     def add(self, rec_m: TickRecord, rec_s: TickRecord,
             contact: dict[str, float] | None = None, scheme_m: list[float] | None = None,
@@ -188,52 +389,67 @@ class LockstepLogSink:
         """
         a, b = rec_m, rec_s
         extra = () if contact is None else [contact[key] for key in self._contact_keys]
-        self._pack(self._buf, self._off,
+        self._pack(self._ring, self._at,
                    a.k, *a.q, *a.qd, *a.tau_ext, *a.tau_cmd, *a.e, *a.q_d, *a.qd_d, *a.qdd_d,
                    *a.r, *a.rhat, *a.replica, a.n, a.n_replica, a.sample_k, *a.theta_hat,
                    b.k, *b.q, *b.qd, *b.tau_ext, *b.tau_cmd, *b.e, *b.q_d, *b.qd_d, *b.qdd_d,
                    *b.r, *b.rhat, *b.replica, b.n, b.n_replica, b.sample_k, *b.theta_hat,
                    *extra, *(scheme_m or ()), *(scheme_s or ()))
-        self._off += self._tick_bytes
-        if self._off >= len(self._buf):
+        self._at += self._tick_bytes
+        if self._at >= self._end:
             self._ship()
 
     def _ship(self) -> None:
-        """Send the queued ticks to both writers (copied into the pipes: the buffer is
-        reused)."""
+        """Tell both writers where the open batch is, and open the next slot of the ring
+        once both have copied out the batch that was in it."""
+        note = BATCH.pack(self._start, self._at - self._start)
         for pipe in self._send.values():
-            pipe.send_bytes(self._buf, 0, self._off)
-        self._off = 0
+            pipe.send_bytes(note)
+        self._shipped += 1
+        slot = self._shipped % self._slots
+        self._start = self._at = RING_DATA + slot * self._slot_bytes
+        self._end = self._start + self._slot_bytes
+        self._wait_released(self._shipped - self._slots + 1)
+
+    def _wait_released(self, batches: int) -> None:
+        """Wait until both writers have copied out ``batches`` batches of this run."""
+        writers = self._writers
+        deadline = 0.0
+        for w in writers.pair:
+            while writers.released(w) < batches:
+                if not deadline:
+                    deadline = time.monotonic() + self._timeout
+                if w.proc.poll() is not None or time.monotonic() > deadline:
+                    self._closed = True
+                    raise writers.fail(w, "stopped reading the ticks")
+                time.sleep(2e-4)
 
     def event(self, role: str, topic: str, t_ns: int, msg: dict[str, Any]) -> None:
         """Log a rare message on ``/<role>/<topic>`` (a schema of ``EVENT_SCHEMAS``), in
         order after the ticks queued so far."""
-        if self._off:
+        if self._at > self._start:
             self._ship()
         pipe = self._send[role]
         pipe.send_bytes(EVENT_MARK)
         pipe.send_bytes(json.dumps([topic, t_ns, msg]).encode())
 
     def close(self, timeout: float = 60.0) -> None:
-        """Ship what is left, tell the writers to finish, wait for complete files."""
+        """Ship what is left, tell the writers to finish, wait until both files are
+        complete (not for the writers' fsync: see :func:`serve`)."""
         if self._closed:
             return
         self._closed = True
+        writers = self._writers
         try:
-            if self._off:
+            if self._at > self._start:
                 self._ship()
             for pipe in self._send.values():
                 pipe.send_bytes(b"")
         finally:
-            for pipe in self._send.values():
-                pipe.close()
-            for proc in self._procs:
-                proc.join(timeout)
-            for proc in self._procs:
-                if proc.is_alive():  # pragma: no cover - writer stuck
-                    proc.terminate()
-                    raise RuntimeError(f"lock-step log writer {proc.name} did not finish "
-                                       "in time")
-                if proc.exitcode not in (0, None):
-                    raise RuntimeError(f"lock-step log writer {proc.name} failed "
-                                       f"(exit {proc.exitcode})")
+            deadline = time.monotonic() + timeout
+            said = [w.reply(deadline - time.monotonic()) for w in writers.pair]
+            for w, word in zip(writers.pair, said, strict=True):
+                if word != b"d":
+                    raise writers.fail(w, "did not finish in time" if word is None
+                                       else "failed")
+            writers.busy = False

@@ -503,8 +503,9 @@ class _FileWriter:
                 self.flush(now)
             self._last_flush = now
 
-    def finish(self) -> None:
-        """Write the summary, indexes and footer, then close the stream (idempotent)."""
+    def finish(self, sync: bool = True) -> None:
+        """Write the summary, indexes and footer, then close the stream (idempotent);
+        ``sync``: fsync the file before closing it."""
         if self._finished:
             return
         self._finished = True
@@ -555,8 +556,9 @@ class _FileWriter:
                                       summary_offset_start=summary_offset_start,
                                       summary_crc=crc)) + _MAGIC)
             self._out.flush()
-            with contextlib.suppress(OSError, ValueError):
-                os.fsync(self._out.fileno())
+            if sync:
+                with contextlib.suppress(OSError, ValueError):
+                    os.fsync(self._out.fileno())
         finally:
             self._out.close()
 
@@ -959,17 +961,28 @@ class InlineMcapLog:
             raise RuntimeError(f"InlineMcapLog {self.path} is closed")
         self._fw._add_metadata(name, _metadata_strings(data))
 
-    def close(self) -> None:
-        """Finish the file (summary, indexes, footer). Idempotent."""
+    def close(self, sync: bool = True) -> None:
+        """Finish the file (summary, indexes, footer); ``sync``: and fsync it (False: the
+        caller does, :func:`fsync_path`). Idempotent."""
         if not self._closed:
             self._closed = True
-            self._fw.finish()
+            self._fw.finish(sync)
 
     def __enter__(self) -> InlineMcapLog:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def fsync_path(path: str | os.PathLike[str]) -> None:
+    """Flush a closed file's data to its disk (errors ignored: the file is complete)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 # --------------------------------------------------------------------------------------
