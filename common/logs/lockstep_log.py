@@ -5,10 +5,11 @@ messages and the MCAP records costs more than the simulation itself, so the engi
 only packs each tick's two ``TickRecord``s as 2 x 29 float64 values (one
 ``struct.pack_into`` per tick, ~1.5 us; extending an ``array`` with the same values cost
 ~3.5 us, pickling the records ~16 us, marshalling them as tuples more than the array
-because holding a batch of records alive slows the engine's allocations) straight into
-a ring of shared memory, and every ``batch`` ticks tells each of two writer processes,
-one per side, where the batch is (16 bytes over a pipe; sending the batches themselves
-through the pipes copied each twice, ~8 ms of a paper-sim run). Each writer copies the
+because holding a batch of records alive slows the engine's allocations) into a buffer
+of its own. Every ``batch`` ticks it copies the batch into a ring of shared memory and
+tells each of two writer processes, one per side, where it is (16 bytes over a pipe;
+sending the batches themselves through the pipes copied each twice, ~8 ms of a
+paper-sim run). Each writer copies the
 batch out, releases its slot of the ring, rebuilds its side's records, expands them
 into the normal per-topic messages with the same ``NodeLogger`` the real-time programs
 use and writes ``<role>.mcap`` (the slave's with the ``/slave/contact`` diagnostics
@@ -247,9 +248,9 @@ class _Writers:
     pages, and the engine's first write to each of them afterwards faults and copies it
     (~3000 faults in a paper-sim run; 15-40 ms of a ~0.3 s run without logging when a
     sleeping fork was beside it). Starting them costs ~0.15 s of imports, once per engine
-    process (:func:`_take_writers`). The ring: the engine packs the ticks straight into it
-    and sends each writer 16 bytes per batch; through the pipes, each batch was copied
-    twice (~70 us per copy, ~8 ms of a paper-sim run)."""
+    process (:func:`_take_writers`). The ring: the engine copies each batch into it
+    and sends each writer 16 bytes; through the pipes, each batch was copied twice (~70 us
+    per copy, ~8 ms of a paper-sim run)."""
 
     def __init__(self) -> None:
         make_fd = getattr(os, "memfd_create", None)
@@ -359,8 +360,9 @@ class LockstepLogSink:
             RELEASED.pack_into(ring, w.index * RELEASED.size, 0)
         self._send = {w.role: w.send for w in self._writers.pair}
         self._shipped = 0  # batches sent this run
-        self._start = self._at = RING_DATA  # the open batch: its start, where the next goes
-        self._end = RING_DATA + self._slot_bytes
+        self._slot = RING_DATA  # where in the ring the next batch goes
+        self._buf = bytearray(self._slot_bytes)  # the open batch
+        self._off = 0
         for w in self._writers.pair:
             role = w.role
             job = {"out_dir": str(out_dir), "role": role, "metadata": metadata[role],
@@ -389,27 +391,30 @@ class LockstepLogSink:
         """
         a, b = rec_m, rec_s
         extra = () if contact is None else [contact[key] for key in self._contact_keys]
-        self._pack(self._ring, self._at,
+        self._pack(self._buf, self._off,
                    a.k, *a.q, *a.qd, *a.tau_ext, *a.tau_cmd, *a.e, *a.q_d, *a.qd_d, *a.qdd_d,
                    *a.r, *a.rhat, *a.replica, a.n, a.n_replica, a.sample_k, *a.theta_hat,
                    b.k, *b.q, *b.qd, *b.tau_ext, *b.tau_cmd, *b.e, *b.q_d, *b.qd_d, *b.qdd_d,
                    *b.r, *b.rhat, *b.replica, b.n, b.n_replica, b.sample_k, *b.theta_hat,
                    *extra, *(scheme_m or ()), *(scheme_s or ()))
-        self._at += self._tick_bytes
-        if self._at >= self._end:
+        self._off += self._tick_bytes
+        if self._off >= self._slot_bytes:
             self._ship()
 
     def _ship(self) -> None:
-        """Tell both writers where the open batch is, and open the next slot of the ring
-        once both have copied out the batch that was in it."""
-        note = BATCH.pack(self._start, self._at - self._start)
+        """Copy the open batch into its slot of the ring, once both writers have copied
+        out the batch that was there, and tell them where it is. (The engine packs into
+        a buffer of its own: packing straight into the ring, each tick's first write to
+        a line the writers had read cost a transfer between the CPUs.)"""
+        start, size = self._slot, self._off
+        self._wait_released(self._shipped - self._slots + 1)
+        self._ring[start:start + size] = memoryview(self._buf)[:size]
+        note = BATCH.pack(start, size)
         for pipe in self._send.values():
             pipe.send_bytes(note)
         self._shipped += 1
-        slot = self._shipped % self._slots
-        self._start = self._at = RING_DATA + slot * self._slot_bytes
-        self._end = self._start + self._slot_bytes
-        self._wait_released(self._shipped - self._slots + 1)
+        self._slot = RING_DATA + self._shipped % self._slots * self._slot_bytes
+        self._off = 0
 
     def _wait_released(self, batches: int) -> None:
         """Wait until both writers have copied out ``batches`` batches of this run."""
@@ -427,7 +432,7 @@ class LockstepLogSink:
     def event(self, role: str, topic: str, t_ns: int, msg: dict[str, Any]) -> None:
         """Log a rare message on ``/<role>/<topic>`` (a schema of ``EVENT_SCHEMAS``), in
         order after the ticks queued so far."""
-        if self._at > self._start:
+        if self._off:
             self._ship()
         pipe = self._send[role]
         pipe.send_bytes(EVENT_MARK)
@@ -441,7 +446,7 @@ class LockstepLogSink:
         self._closed = True
         writers = self._writers
         try:
-            if self._at > self._start:
+            if self._off:
                 self._ship()
             for pipe in self._send.values():
                 pipe.send_bytes(b"")
