@@ -61,6 +61,10 @@ RING_DATA = 4096  # its first page: each writer's release counter (``RELEASED``)
 RING_SLOTS = 8  # at most: batches in flight (~45 ms of the engine at 250 ticks each)
 RELEASED = struct.Struct("=Q")  # batches of this run a writer has copied out of the ring
 BATCH = struct.Struct("=QQ")  # a batch's (start, size) in the ring, in bytes
+#: the writers' MCAP chunks: the last one is compressed after the engine's last tick, while
+#: the run waits (a paper-sim slave log's last 1 MB chunk took ~2.5 ms; with 256 kB chunks
+#: the wait is 1.6-2.4 ms instead of 4.2-5.3, the files 0.05 % larger, review as fast)
+CHUNK_BYTES = 256 << 10
 _TREE = str(Path(__file__).resolve().parents[2])  # the directory holding ``common``
 
 
@@ -141,7 +145,8 @@ def _write_run(conn: Any, back: Any, ring: mmap.mmap, index: int, out_dir: str, 
     if cpus:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, set(cpus))
-    log = InlineMcapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata)
+    log = InlineMcapLog(Path(out_dir) / f"{role}.mcap", metadata=metadata,
+                        chunk_size=CHUNK_BYTES)
     back.send_bytes(b"r")
     node_log, pose_log = NodeLogger(log, role), PoseLogger(log, role)
     contact = ContactLog(log) if contact_keys else None

@@ -8,8 +8,9 @@ driven in pure torque mode, so the simulated plant is exactly eq. (1)/(2).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import pybullet as pb
 
@@ -44,17 +45,25 @@ class PyBulletArm:
         pb.setJointMotorControlArray(self.body, self.JOINTS, pb.VELOCITY_CONTROL,
                                      forces=[0.0, 0.0], physicsClientId=c)
         self.dt = dt
+        # the calls of every tick, bound once (as the floor of ``teleop bench sim`` binds
+        # them), instead of looking each up in the module every time
+        self._joints = self.JOINTS
+        self._get_states: Callable[..., Any] = pb.getJointStates
+        self._set_motors: Callable[..., Any] = pb.setJointMotorControlArray
+        self._step: Callable[..., Any] = pb.stepSimulation
+        self._torque_mode: int = pb.TORQUE_CONTROL
 
     def state(self) -> tuple[list[float], list[float]]:
         """Joint angles and velocities."""
-        s = pb.getJointStates(self.body, self.JOINTS, physicsClientId=self.client)
-        return [s[0][0], s[1][0]], [s[0][1], s[1][1]]
+        s0, s1 = self._get_states(self.body, self._joints, physicsClientId=self.client)
+        return [s0[0], s1[0]], [s0[1], s1[1]]
 
     def step(self, tau: list[float]) -> None:
         """Apply joint torques ``tau`` for one period and integrate."""
-        pb.setJointMotorControlArray(self.body, self.JOINTS, pb.TORQUE_CONTROL, forces=tau,
-                                     physicsClientId=self.client)
-        pb.stepSimulation(physicsClientId=self.client)
+        client = self.client
+        self._set_motors(self.body, self._joints, self._torque_mode, forces=tau,
+                         physicsClientId=client)
+        self._step(physicsClientId=client)
 
     def mass_matrix(self, q: list[float]) -> list[list[float]]:
         """PyBullet's own joint-space inertia matrix at q."""
