@@ -54,6 +54,7 @@ MODULES = (
     "common.control.predictors.none",
     "common.control.node",
     "common.control.schemes.paper",
+    "common.world.operators",
     "common.world.sim_arm",
     "common.world.side",
     "common.net.lockstep_channel",

@@ -13,9 +13,12 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from mypy_extensions import mypyc_attr
+
 from common.registry import KindRegistry
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # the other models subclass it in Python
 class Operator(ABC):
     """A source of operator torque tau_op(t) that may depend on the master's state."""
 
@@ -35,6 +38,7 @@ register_operator = OPERATORS.register
 
 
 
+@mypyc_attr(native_class=False)  # a dataclass the scenario loader fills by its fields
 @dataclass(frozen=True)
 class SinusoidWindowConfig:
     amplitude: tuple[float, ...] = (1.0, 0.5)
@@ -47,27 +51,34 @@ class SinusoidWindowConfig:
             raise ValueError(f"t_end ({self.t_end}) must be >= t_start ({self.t_start})")
 
 
-@register_operator
 class SinusoidWindow(Operator):
     """tau_op = A sin(omega (t - t_start)) for t_start <= t <= t_end (paper Fig. 3)."""
 
     kind = "sinusoid_window"
     config_cls = SinusoidWindowConfig
 
+    def __init__(self, config: Any) -> None:
+        super().__init__(config)
+        # the config's numbers as floats, read once (int + float, as a TOML value may be,
+        # gives the same double as float + float)
+        self._amplitude = [float(a) for a in config.amplitude]
+        self._omega = float(config.omega)
+        self._t_start = float(config.t_start)
+        self._t_end = float(config.t_end)
+
     def torque(self, t: float, q: list[float], qd: list[float]) -> list[float]:
-        c = self.cfg
-        if t < c.t_start or t > c.t_end:
-            return [0.0] * len(c.amplitude)
-        s = math.sin(c.omega * (t - c.t_start))
-        return [a * s for a in c.amplitude]
+        if t < self._t_start or t > self._t_end:
+            return [0.0] * len(self._amplitude)
+        s = math.sin(self._omega * (t - self._t_start))
+        return [a * s for a in self._amplitude]
 
 
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True)
 class ZeroConfig:
     n_joints: int = 2
 
 
-@register_operator
 class ZeroOperator(Operator):
     """No operator: the master is left alone."""
 
@@ -76,4 +87,10 @@ class ZeroOperator(Operator):
 
     def torque(self, t: float, q: list[float], qd: list[float]) -> list[float]:
         return [0.0] * self.cfg.n_joints
+
+
+# registered after their definitions, not by a decorator: the module is compiled
+# (``common.compiled``), and mypyc makes a class with a decorator of its own a plain one
+register_operator(SinusoidWindow)
+register_operator(ZeroOperator)
 
