@@ -55,6 +55,7 @@ MODULES = (
     "common.control.node",
     "common.control.schemes.paper",
     "common.world.operators",
+    "common.world.environments",
     "common.world.sim_arm",
     "common.world.side",
     "common.net.lockstep_channel",

@@ -11,9 +11,12 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from mypy_extensions import mypyc_attr
+
 from common.registry import KindRegistry
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # the wall subclasses it in Python
 class Environment(ABC):
     kind: ClassVar[str]
     config_cls: ClassVar[type]
@@ -39,18 +42,26 @@ register_environment = ENVIRONMENTS.register
 
 
 
+@mypyc_attr(native_class=False)  # a dataclass the scenario loader fills by its fields
 @dataclass(frozen=True)
 class FreeSpaceConfig:
     n_joints: int = 2
 
 
-@register_environment
 class FreeSpace(Environment):
     """Free motion: nothing to touch, tau_env = 0 (the paper's Section VI)."""
 
     kind = "free"
     config_cls = FreeSpaceConfig
 
-    def measure(self, q: list[float], qd: list[float]) -> list[float]:
-        return [0.0] * self.cfg.n_joints
+    def __init__(self, config: Any) -> None:
+        super().__init__(config)
+        self._n_joints = int(config.n_joints)
 
+    def measure(self, q: list[float], qd: list[float]) -> list[float]:
+        return [0.0] * self._n_joints
+
+
+# registered after the definition, not by a decorator: the module is compiled
+# (``common.compiled``), and mypyc makes a class with a decorator of its own a plain one
+register_environment(FreeSpace)
