@@ -161,3 +161,25 @@ def test_a_writer_that_cannot_write_its_file_is_one_clear_error(tmp_path: Path) 
     sink = _sink(tmp_path / "ok")
     sink.close()
     assert read_mcap(tmp_path / "ok" / "slave.mcap").complete
+
+
+def test_a_writer_that_dies_during_a_run_stops_the_run_with_a_clear_error(
+        tmp_path: Path) -> None:
+    """A writer killed mid-run: once the ring is full the engine raises a one-line error
+    naming the writer, instead of waiting for ever; the other side's file is complete."""
+    import os
+    import signal
+
+    import pytest
+
+    from common.logs.lockstep_log import record_from_row
+
+    sink = _sink(tmp_path, batch=1)
+    slave = sink._writers.pair[1]
+    os.kill(slave.proc.pid, signal.SIGKILL)
+    rec = record_from_row([0.0] * 29)
+    with pytest.raises(RuntimeError, match=r"writer lockstep-log-slave stopped reading"):
+        for _ in range(10 * sink._slots):
+            sink.add(rec, rec)
+    sink.close()  # nothing more to do: the run is over
+    assert read_mcap(tmp_path / "master.mcap").complete

@@ -9,12 +9,11 @@ because holding a batch of records alive slows the engine's allocations) into a 
 of its own. Every ``batch`` ticks it copies the batch into a ring of shared memory and
 tells each of two writer processes, one per side, where it is (16 bytes over a pipe;
 sending the batches themselves through the pipes copied each twice, ~8 ms of a
-paper-sim run). Each writer copies the
-batch out, releases its slot of the ring, rebuilds its side's records, expands them
-into the normal per-topic messages with the same ``NodeLogger`` the real-time programs
-use and writes ``<role>.mcap`` (the slave's with the ``/slave/contact`` diagnostics
-when its environment reports contact). If the engine dies, the writers see end-of-file
-on their pipes, finish their files and exit.
+paper-sim run). Each writer copies the batch out, releases its slot of the ring,
+rebuilds its side's records, expands them into the normal per-topic messages with the
+same ``NodeLogger`` the real-time programs use and writes ``<role>.mcap`` (the slave's
+with the ``/slave/contact`` diagnostics when its environment reports contact). If the
+engine dies, the writers see end-of-file on their pipes, finish their files and exit.
 
 The writers are fresh interpreters that serve run after run (:class:`_Writers`), not
 forks of the engine: a fork made the engine pay a page fault and a copy for each page
@@ -252,8 +251,8 @@ class _Writers:
     Fresh interpreters, not forks of the engine: a forked child shares the engine's memory
     pages, and the engine's first write to each of them afterwards faults and copies it
     (~3000 faults in a paper-sim run; 15-40 ms of a ~0.3 s run without logging when a
-    sleeping fork was beside it). Starting them costs ~0.15 s of imports, once per engine
-    process (:func:`_take_writers`). The ring: the engine copies each batch into it
+    sleeping fork was beside it). Starting them costs ~0.1 s of imports, once per engine
+    process (:func:`start_writers`). The ring: the engine copies each batch into it
     and sends each writer 16 bytes; through the pipes, each batch was copied twice (~70 us
     per copy, ~8 ms of a paper-sim run)."""
 
@@ -277,6 +276,7 @@ class _Writers:
             raise
 
     def alive(self) -> bool:
+        """Whether both writer processes still run."""
         return all(w.proc.poll() is None for w in self.pair)
 
     def released(self, writer: _Writer) -> int:
@@ -292,6 +292,7 @@ class _Writers:
                             f"(exit {writer.proc.returncode})")
 
     def stop(self, timeout: float) -> None:
+        """Stop both writers (each finishes its open file) and release the ring."""
         for writer in self.pair:
             writer.stop(timeout)
         self.ring.close()
