@@ -81,6 +81,15 @@ ROOT = Path(__file__).resolve().parent.parent  # the directory holding common/, 
 PACKAGES = ("common", "master_app", "slave_app")  # where compiled modules live
 
 
+def tree_env(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment for a child process that runs this tree: ``base`` (default: this
+    process's environment) with the tree's directory first on ``PYTHONPATH``, whatever the
+    child's working directory (a copy of the tree runs its own modules and build)."""
+    env = dict(os.environ if base is None else base)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(ROOT), env.get("PYTHONPATH"))))
+    return env
+
+
 def source_path(module: str, root: Path = ROOT) -> Path:
     """The ``.py`` file of ``module`` under ``root``."""
     return root.joinpath(*module.split(".")).with_suffix(".py")

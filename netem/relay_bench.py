@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -30,14 +29,13 @@ from typing import Any
 
 import numpy as np
 
+from common.compiled import tree_env
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"]
-                                     if env.get("PYTHONPATH") else "")
-    return env
+    return tree_env()
 
 
 def _wait_line(proc: subprocess.Popen[str], prefix: str, timeout_s: float = 20.0) -> str:

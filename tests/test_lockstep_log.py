@@ -8,12 +8,22 @@ from typing import Any
 from common.logs.mcap_read import read_mcap
 
 
+def _sink(out: Path, **kwargs: Any) -> Any:
+    from common.logs.lockstep_log import LockstepLogSink
+
+    return LockstepLogSink(out, {r: {"program": r} for r in ("master", "slave")}, 1e-3,
+                           **kwargs)
+
+
+def _pids(sink: Any) -> list[int]:
+    return [w.proc.pid for w in sink._writers.pair]
+
+
 def test_lockstep_sink_logs_every_record_value_exactly(tmp_path: Path) -> None:
     """The engine's packed batches come out of the writer process as the same numbers."""
     import random
 
     from common.control.node import TickRecord
-    from common.logs.lockstep_log import LockstepLogSink
 
     rng = random.Random(3)
 
@@ -26,9 +36,8 @@ def test_lockstep_sink_logs_every_record_value_exactly(tmp_path: Path) -> None:
                           k - rng.randint(-1, 600), vec(3))
 
     keys = ("in_contact", "force")
-    sink = LockstepLogSink(tmp_path, {r: {"program": r} for r in ("master", "slave")}, 1e-3,
-                           keys, batch=2)  # batches of 2 ticks: 20, more than the ring's
-    assert sink._slots < 20  # slots, so the ring wraps around
+    sink = _sink(tmp_path, contact_keys=keys, batch=2)  # batches of 2 ticks: 20,
+    assert sink._slots < 20  # more than the ring's slots, so the ring wraps around
     ticks = [(record(k), record(k), {"in_contact": float(k % 2), "force": rng.random()})
              for k in range(41)]  # and a partial batch at the end
     for rec_m, rec_s, contact in ticks:
@@ -62,7 +71,7 @@ def test_writers_run_beside_the_engine_and_the_engine_gets_its_cpus_back(
     import pytest
 
     from common.lockstep import run_lockstep
-    from common.logs.lockstep_log import LockstepLogSink, split_cpus
+    from common.logs.lockstep_log import split_cpus
     from common.scenario import load_scenario
 
     split = split_cpus()
@@ -71,8 +80,7 @@ def test_writers_run_beside_the_engine_and_the_engine_gets_its_cpus_back(
     engine, writers = split
     mine = os.sched_getaffinity(0)
     assert len(engine) == 1 and engine | writers == mine and not engine & writers
-    sink = LockstepLogSink(tmp_path, {r: {"program": r} for r in ("master", "slave")}, 1e-3,
-                           writer_cpus=writers)
+    sink = _sink(tmp_path, writer_cpus=writers)
     try:
         deadline = time.monotonic() + 10.0
         for writer in sink._writers.pair:  # each sets its affinity as it opens its file
@@ -85,17 +93,6 @@ def test_writers_run_beside_the_engine_and_the_engine_gets_its_cpus_back(
     run_lockstep(sc, "proposed", tmp_path / "run")
     assert os.sched_getaffinity(0) == mine
     assert read_mcap(tmp_path / "run" / "slave.mcap").complete
-
-
-def _sink(out: Path, **kwargs: Any) -> Any:
-    from common.logs.lockstep_log import LockstepLogSink
-
-    return LockstepLogSink(out, {r: {"program": r} for r in ("master", "slave")}, 1e-3,
-                           **kwargs)
-
-
-def _pids(sink: Any) -> list[int]:
-    return [w.proc.pid for w in sink._writers.pair]
 
 
 def test_writers_serve_run_after_run_and_a_dead_one_is_replaced(tmp_path: Path) -> None:

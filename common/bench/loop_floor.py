@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -26,6 +25,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from common.compiled import tree_env
 
 
 def run_bare_loop(seconds: float, rt_priority: int = 0, spin_us: float = 100.0,
@@ -68,9 +69,7 @@ def measure_loop_floor(seconds: float = 5.0, rt_priority: int = 0, spin_us: floa
                        loops: int = 2) -> dict[str, Any]:
     """``loops`` bare loops in their own processes at once; the worse loop's figures and
     every loop's (``loops``)."""
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    env = dict(os.environ)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = tree_env()
     cmd = [sys.executable, "-m", "common.bench.loop_floor", "--seconds", repr(seconds),
            "--rt", str(rt_priority), "--spin-us", repr(spin_us)]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

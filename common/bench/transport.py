@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from common.compiled import tree_env
 from common.net.wire import StateMsg, decode, encode
 from common.net.zenoh_io import (
     SampleQueue,
@@ -119,9 +119,7 @@ def spawn_sink(
     connect: list[str] | None = None,
 ) -> subprocess.Popen[str]:
     """Start ``python -m common.bench.transport sink`` and wait for its ``ready`` line."""
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    env = dict(os.environ)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = tree_env()
     cmd = [sys.executable, "-m", "common.bench.transport", "sink", "--key", key, "--n", str(n)]
     for ep in listen:
         cmd += ["--listen", ep]

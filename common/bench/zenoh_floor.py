@@ -18,13 +18,14 @@ the republisher (prints ``ready``, exits when its standard input closes).
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import time
 from typing import Any
 
 import numpy as np
+
+from common.compiled import tree_env
 
 FLOOR_TX = "teleop/floor/tx"
 FLOOR_RX = "teleop/floor/rx"
@@ -81,9 +82,7 @@ def measure_floor(n: int = 5000, rate_hz: float = 1000.0, lowlatency: bool = Tru
     from common.realtime.rate_loop import RateLoop, reset_scheduler, try_realtime
 
     ep = f"tcp/127.0.0.1:{free_port()}"
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    env = dict(os.environ)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = tree_env()
     cmd = [sys.executable, "-m", "common.bench.zenoh_floor", "--listen", ep]
     if lowlatency:
         cmd.append("--lowlatency")

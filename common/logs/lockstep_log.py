@@ -15,9 +15,8 @@ same ``NodeLogger`` the real-time programs use and writes ``<role>.mcap`` (the s
 with the ``/slave/contact`` diagnostics when its environment reports contact). If the
 engine dies, the writers see end-of-file on their pipes, finish their files and exit.
 
-The writers are fresh interpreters that serve run after run (:class:`_Writers`), not
-forks of the engine: a fork made the engine pay a page fault and a copy for each page
-it then wrote (~3000 per run).
+The writers are fresh interpreters that serve run after run, not forks of the engine
+(why: :class:`_Writers`).
 
 Why two: the writers' Python was the run's bottleneck with one writer. Each writes its
 file in its own thread (:class:`common.logs.mcap_log.InlineMcapLog`): 0.13-0.14 s of CPU
@@ -47,6 +46,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+from common.compiled import tree_env
 from common.control.node import TickRecord
 
 ROLES = ("master", "slave")
@@ -64,7 +64,6 @@ BATCH = struct.Struct("=QQ")  # a batch's (start, size) in the ring, in bytes
 #: the run waits (a paper-sim slave log's last 1 MB chunk took ~2.5 ms; with 256 kB chunks
 #: the wait is 1.6-2.4 ms instead of 4.2-5.3, the files 0.05 % larger, review as fast)
 CHUNK_BYTES = 256 << 10
-_TREE = str(Path(__file__).resolve().parents[2])  # the directory holding ``common``
 
 
 def record_from_row(v: list[float]) -> TickRecord:
@@ -201,15 +200,13 @@ class _Writer:
         self.role = role
         self.index = index
         self.name = f"lockstep-log-{role}"
-        env = dict(os.environ)  # the writer runs this tree, whatever its working directory
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, (_TREE, env.get("PYTHONPATH"))))
         cmd_r, cmd_w = os.pipe()
         back_r, back_w = os.pipe()
         try:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", WRITER_MODULE, str(cmd_r), str(back_w), str(ring_fd),
                  str(RING_BYTES), str(index)],
-                pass_fds=(cmd_r, back_w, ring_fd), stdin=subprocess.DEVNULL, env=env)
+                pass_fds=(cmd_r, back_w, ring_fd), stdin=subprocess.DEVNULL, env=tree_env())
         except BaseException:
             os.close(cmd_w)
             os.close(back_r)
@@ -444,9 +441,10 @@ class LockstepLogSink:
         pipe.send_bytes(EVENT_MARK)
         pipe.send_bytes(json.dumps([topic, t_ns, msg]).encode())
 
-    def close(self, timeout: float = 60.0) -> None:
-        """Ship what is left, tell the writers to finish, wait until both files are
-        complete (not for the writers' fsync: see :func:`serve`)."""
+    def close(self) -> None:
+        """Ship what is left, tell the writers to finish, wait (up to the sink's
+        ``timeout``) until both files are complete (not for the writers' fsync: see
+        :func:`serve`)."""
         if self._closed:
             return
         self._closed = True
@@ -457,7 +455,7 @@ class LockstepLogSink:
             for pipe in self._send.values():
                 pipe.send_bytes(b"")
         finally:
-            deadline = time.monotonic() + timeout
+            deadline = time.monotonic() + self._timeout
             said = [w.reply(deadline - time.monotonic()) for w in writers.pair]
             for w, word in zip(writers.pair, said, strict=True):
                 if word != b"d":

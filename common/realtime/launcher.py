@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from common.compiled import tree_env
 from common.errors import TeleopError
 from common.net.zenoh_io import free_port
 
@@ -281,9 +282,7 @@ def run_up(o: UpOptions) -> dict[str, Any]:
         node_common.append("--gui")
     if o.clock_sync:
         node_common += ["--clock-sync", "--sync-endpoint", f"tcp/127.0.0.1:{free_port()}"]
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = tree_env()
     env.setdefault("PYTHONUNBUFFERED", "1")
 
     children: dict[str, Child] = {}
