@@ -59,6 +59,8 @@ MODULES = (
     "common.world.sim_arm",
     "common.world.side",
     "common.net.lockstep_channel",
+    "common.logs.topics",
+    "common.logs.foxglove_log",
     "common.logs.lockstep_log",
     "common.lockstep",
     "master_app.side",

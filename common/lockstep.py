@@ -41,6 +41,8 @@ class LockstepResult:
     sent: dict[str, int]
     lost: dict[str, int]
     limits: dict[str, dict[str, int]] | None = None  # actuator-limit counters per side
+    #: of ``wall_s``, the time the engine waited for its log writers (LockstepLogSink)
+    log_wait_s: float = 0.0
 
     @property
     def realtime_factor(self) -> float:
@@ -85,6 +87,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
                                            seed=seeds[d]), dt) for d in ("m2s", "s2m")}
     sink: LockstepLogSink | None = None
     contact_keys = tuple(slave.contact_info())  # empty unless the environment has contact
+    # whether each side logs per-tick scheme diagnostics (the paper's scheme has none)
+    diag_m, diag_s = (bool(scheme.diagnostics[role]) for role in ("master", "slave"))
     # with logs: the engine keeps its CPU for the run, the log writers get the others
     cpus = split_cpus() if out_dir is not None else None
     affinity = os.sched_getaffinity(0) if cpus is not None else None  # restored at the end
@@ -135,7 +139,8 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
             slave.actuate(rec_s.tau_cmd, tau_env)
             if sink is not None:
                 sink.add(rec_m, rec_s, slave.contact_info() if contact_keys else None,
-                         node_m.diagnostic_values(), node_s.diagnostic_values())
+                         node_m.diagnostic_values() if diag_m else None,
+                         node_s.diagnostic_values() if diag_s else None)
                 if in_m.events or in_s.events:
                     for role, pi in inputs.items():
                         for topic, msg in pi.events:
@@ -153,7 +158,7 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
                 node = nodes[role]
                 msg = inputs[role].summary(n_ticks, node.cfg.guard_horizon_steps,
                                            node.guard.active_ticks if node.guard else 0)
-                msg["delays_ticks"] = links[rx].delays_ticks.tolist()
+                msg["delays_ticks"] = links[rx].delays_ticks
                 sink.event(role, "safeguards", t_end, msg)
     finally:
         if sink is not None:
@@ -164,6 +169,7 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
         master.close()
         slave.close()
     wall = time.perf_counter() - t0
+    log_wait = sink.waited_s if sink is not None else 0.0
     if progress:
         print(f"{cr}  lock-step {scenario.duration_s:6.1f} s simulated in {wall:.2f} s wall",
               file=sys.stderr)
@@ -171,4 +177,4 @@ def run_lockstep(scenario: Scenario, predictor: str, out_dir: Path | None,
                           sent={d: c.sent for d, c in links.items()},
                           lost={d: c.lost for d, c in links.items()},
                           limits={"master": master.limiter.counts(),
-                                  "slave": slave.limiter.counts()})
+                                  "slave": slave.limiter.counts()}, log_wait_s=log_wait)

@@ -63,6 +63,10 @@ def test_bench_sim_runs_and_reports(tmp_path: Path) -> None:
     assert 0 < result["wall_s_best"] <= elapsed
     assert result["realtime_factor"] == pytest.approx(15.0 / result["wall_s_best"])
     assert result["realtime_factor"] >= 15.0 / elapsed
+    # the run's wait for its log writers (at least the last chunks' at the end) is part
+    # of its wall time
+    (wait_ms,) = result["log_wait_ms_all"]
+    assert 0 < wait_ms < result["wall_s_best"] * 1e3
     # the floor (two bare PyBullet arms) is measured in the same run and divides the figure
     assert result["floor_us_per_tick"] > 0
     for r in (result, result["logging_off"]):

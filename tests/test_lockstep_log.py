@@ -180,3 +180,35 @@ def test_a_writer_that_dies_during_a_run_stops_the_run_with_a_clear_error(
             sink.add(rec, rec)
     sink.close()  # nothing more to do: the run is over
     assert read_mcap(tmp_path / "master.mcap").complete
+
+
+def test_the_engine_waits_for_a_writer_that_falls_behind_and_reports_the_wait(
+        tmp_path: Path) -> None:
+    """A writer stopped for 0.3 s: once the ring is full the engine waits for it (the wait
+    is reported as ``waited_s``, what ``teleop bench sim`` shows as ``log_wait_ms_all``),
+    then goes on; not a tick is lost."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from common.logs.lockstep_log import record_from_row
+
+    sink = _sink(tmp_path, batch=2)
+    slave = _pids(sink)[1]
+    os.kill(slave, signal.SIGSTOP)
+    resume = threading.Timer(0.3, os.kill, (slave, signal.SIGCONT))
+    t0 = time.perf_counter()
+    resume.start()
+    n = 3 * 2 * sink._slots  # three times what the ring holds
+    try:
+        for k in range(n):
+            rec = record_from_row([float(k)] + [0.5] * 28)
+            sink.add(rec, rec)
+    finally:
+        resume.join()
+    sink.close()
+    elapsed = time.perf_counter() - t0
+    assert 0.25 < sink.waited_s <= elapsed
+    states = read_mcap(tmp_path / "slave.mcap").topics["/slave/state"]
+    assert [m["k"] for _t, m in states] == list(range(n))

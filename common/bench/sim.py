@@ -57,11 +57,13 @@ def bench_sim(scenario: str = "paper-sim", predictor: str = "proposed",
 
     sc = load_scenario(scenario)
     repeats = max(1, int(repeats))
-    floor, on, off = [], [], []
+    floor, on, off, waits = [], [], [], []
     for _ in range(repeats):
         floor.append(pybullet_floor_s(sc))
         with tempfile.TemporaryDirectory() as tmp:
-            on.append(run_lockstep(sc, predictor, Path(tmp)).wall_s)
+            run = run_lockstep(sc, predictor, Path(tmp))
+        on.append(run.wall_s)
+        waits.append(run.log_wait_s * 1e3)
         off.append(run_lockstep(sc, predictor, None).wall_s)
     n = sc.n_ticks
     floor_us = min(floor) / n * 1e6
@@ -76,6 +78,10 @@ def bench_sim(scenario: str = "paper-sim", predictor: str = "proposed",
                               "predictor": predictor, "logging": True, "sim_s": sc.duration_s,
                               "ticks": n, "repeats": repeats, "floor_us_per_tick": floor_us}
     result.update(figures(on))  # logging on, as a normal run: the headline figures
+    # of each run with logging on, the engine's wait for its log writers (a free slot of
+    # their ring, and their last chunks at the end): large when the writers are the
+    # bottleneck (their CPUs busy), a few ms when they keep up
+    result["log_wait_ms_all"] = waits
     result["floor_wall_s_all"] = floor
     result["logging_off"] = figures(off)
     result.update(machine_info())

@@ -3,25 +3,30 @@
 A lock-step run produces ~90k log messages in well under a second. Building the JSON
 messages and the MCAP records costs more than the simulation itself, so the engine
 only packs each tick's two ``TickRecord``s as 2 x 29 float64 values (one
-``struct.pack_into`` per tick, ~1.5 us; extending an ``array`` with the same values cost
-~3.5 us, pickling the records ~16 us, marshalling them as tuples more than the array
-because holding a batch of records alive slows the engine's allocations) into a buffer
-of its own. Every ``batch`` ticks it copies the batch into a ring of shared memory and
-tells each of two writer processes, one per side, where it is (16 bytes over a pipe;
-sending the batches themselves through the pipes copied each twice, ~8 ms of a
-paper-sim run). Each writer copies the batch out, releases its slot of the ring,
-rebuilds its side's records, expands them into the normal per-topic messages with the
-same ``NodeLogger`` the real-time programs use and writes ``<role>.mcap`` (the slave's
-with the ``/slave/contact`` diagnostics when its environment reports contact). If the
-engine dies, the writers see end-of-file on their pipes, finish their files and exit.
+``struct.pack_into`` per record, :func:`_pack_record`, ~1.1 us per tick for both;
+extending an ``array`` with the same values cost ~3.5 us, pickling the records ~16 us,
+marshalling them as tuples more than the array because holding a batch of records alive
+slows the engine's allocations) into a buffer of its own. Every ``batch`` ticks it
+copies the batch into a ring of shared memory and tells each of two writer processes,
+one per side, where it is (16 bytes over a pipe; sending the batches themselves through
+the pipes copied each twice, ~8 ms of a paper-sim run). Each writer copies the batch
+out, releases its slot of the ring, rebuilds its side's records, expands them into the
+normal per-topic messages with the same ``NodeLogger`` the real-time programs use and
+writes ``<role>.mcap`` (the slave's with the ``/slave/contact`` diagnostics when its
+environment reports contact). If the engine dies, the writers see end-of-file on their
+pipes, finish their files and exit.
 
 The writers are fresh interpreters that serve run after run, not forks of the engine
 (why: :class:`_Writers`).
 
 Why two: the writers' Python was the run's bottleneck with one writer. Each writes its
-file in its own thread (:class:`common.logs.mcap_log.InlineMcapLog`): 0.13-0.14 s of CPU
-per side for paper-sim's 15 s, ~2.7 us per message of which zstd is ~0.6 us, where
-``McapLog``'s queue and parsing writer thread cost ~4.5 us.
+file in its own thread (:class:`common.logs.mcap_log.InlineMcapLog`): 0.12-0.15 s of CPU
+per side for paper-sim's 15 s, ~2.6 us per message of which zstd is ~0.6 us, where
+``McapLog``'s queue and parsing writer thread cost ~4.5 us; the topic loggers they use
+(``common.logs.topics``, ``foxglove_log``) are compiled with the engine. On two CPUs
+both writers share the second one for about as long as the engine runs, so a busy
+moment there makes them fall behind: the engine then waits for a free slot of the ring
+or, at the end, for their last chunks (:attr:`LockstepLogSink.waited_s`).
 
 Where they run: on a machine with two CPUs or more the engine keeps the CPU it runs on
 (:func:`split_cpus`, pinned by ``common.lockstep.run_lockstep`` for the run) and the
@@ -36,15 +41,17 @@ import contextlib
 import json
 import mmap
 import os
+import pickle
 import struct
 import subprocess
 import sys
 import tempfile
 import time
 from array import array
+from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from common.compiled import tree_env
 from common.control.node import TickRecord
@@ -54,6 +61,8 @@ _STAT_PROCESSOR = 36  # /proc/thread-self/stat: "processor" (field 39), counted 
 # ")" that ends the thread's name
 EVENT_MARK = b"E"  # one byte: never a batch of ticks; the next message is an event
 ROW = 29  # floats per TickRecord of a 2-joint node
+ROW_STRUCT = struct.Struct(f"={ROW}d")  # one packed record
+ROW_BYTES: Final = ROW_STRUCT.size
 WRITER_MODULE = "common.logs.lockstep_writer"  # run as ``python -m``: a writer process
 RING_BYTES = 4 << 20  # the shared ring of packed ticks
 RING_DATA = 4096  # its first page: each writer's release counter (``RELEASED``)
@@ -71,6 +80,32 @@ def record_from_row(v: list[float]) -> TickRecord:
     return TickRecord(int(v[0]), v[1:3], v[3:5], v[5:7], v[7:9], v[9:11], v[11:13],
                       v[13:15], v[15:17], v[17:19], v[19:21], v[21:23], int(v[23]),
                       int(v[24]), int(v[25]), v[26:29])
+
+
+def _pack_record(pack: Callable[..., None], buf: bytearray, off: int, rec: TickRecord) -> None:
+    """Pack a 2-joint TickRecord as ROW float64 values at ``off`` of ``buf``: k, q, qd,
+    tau_ext, tau_cmd, e, q_d, qd_d, qdd_d, r, rhat, replica, n, n_replica, sample_k,
+    theta_hat (the inverse is :func:`record_from_row`).
+
+    The arguments are spelled out: a call built from the lists with ``*`` builds and frees
+    an argument list and tuple. The vectors are typed ``list[Any]`` here so that the
+    compiled build passes their float objects on as they are (as ``list[float]`` it
+    unboxes each value to a C double and boxes it again for the call)."""
+    q: list[Any] = rec.q
+    qd: list[Any] = rec.qd
+    te: list[Any] = rec.tau_ext
+    tc: list[Any] = rec.tau_cmd
+    e: list[Any] = rec.e
+    qdes: list[Any] = rec.q_d
+    qdes_d: list[Any] = rec.qd_d
+    qdes_dd: list[Any] = rec.qdd_d
+    r: list[Any] = rec.r
+    rh: list[Any] = rec.rhat
+    rep: list[Any] = rec.replica
+    th: list[Any] = rec.theta_hat
+    pack(buf, off, rec.k, q[0], q[1], qd[0], qd[1], te[0], te[1], tc[0], tc[1], e[0], e[1],
+         qdes[0], qdes[1], qdes_d[0], qdes_d[1], qdes_dd[0], qdes_dd[1], r[0], r[1], rh[0],
+         rh[1], rep[0], rep[1], rec.n, rec.n_replica, rec.sample_k, th[0], th[1], th[2])
 
 
 def split_cpus() -> tuple[set[int], set[int]] | None:
@@ -161,8 +196,8 @@ def _write_run(conn: Any, back: Any, ring: mmap.mmap, index: int, out_dir: str, 
                 break
             if not data:
                 break
-            if data == EVENT_MARK:  # a rare event follows: [topic, t_ns, message]
-                topic, t_ns, msg = json.loads(conn.recv_bytes())
+            if data == EVENT_MARK:  # a rare event follows: (topic, t_ns, message), pickled
+                topic, t_ns, msg = pickle.loads(conn.recv_bytes())
                 if topic not in event_channels:
                     schema = EVENT_SCHEMAS[topic]
                     event_channels[topic] = log.channel(f"/{role}/{topic}",
@@ -347,7 +382,10 @@ class LockstepLogSink:
                    "slave": [stride, ROW, 2 * ROW, base + len(keys["master"]),
                              len(keys["slave"])]}
         tick = struct.Struct(f"={stride}d")  # as array("d")
-        self._pack = tick.pack_into
+        self._pack_row = ROW_STRUCT.pack_into
+        tail = stride - 2 * ROW  # the contact and scheme values
+        self._pack_tail: Callable[..., None] | None = (
+            struct.Struct(f"={tail}d").pack_into if tail else None)
         self._tick_bytes = tick.size
         space = RING_BYTES - RING_DATA
         self._slot_bytes = min(max(1, batch), space // 2 // tick.size) * tick.size
@@ -363,6 +401,9 @@ class LockstepLogSink:
             RELEASED.pack_into(ring, w.index * RELEASED.size, 0)
         self._send = {w.role: w.send for w in self._writers.pair}
         self._shipped = 0  # batches sent this run
+        #: how long the engine waited for the writers: for a free slot of the ring, and in
+        #: ``close`` for the files to be complete (the writers were the bottleneck if large)
+        self.waited_s = 0.0
         self._slot = RING_DATA  # where in the ring the next batch goes
         self._buf = bytearray(self._slot_bytes)  # the open batch
         self._off = 0
@@ -388,19 +429,18 @@ class LockstepLogSink:
         """Queue one tick; ``contact`` holds the slave's ``contact_keys`` values, if any,
         ``scheme_m``/``scheme_s`` each side's ``scheme_keys`` diagnostics (empty: none).
 
-        Each record packs as k, q, qd, tau_ext, tau_cmd, e, q_d, qd_d, qdd_d, r, rhat,
-        replica, n, n_replica, sample_k, theta_hat (the inverse is ``record_from_row``).
-        Both writers get the whole batch and each reads its side's part of every tick.
+        Each record packs as :func:`_pack_record` says (the inverse is ``record_from_row``),
+        the master's, then the slave's, then the contact and scheme values. Both writers
+        get the whole batch and each reads its side's part of every tick.
         """
-        a, b = rec_m, rec_s
-        extra = () if contact is None else [contact[key] for key in self._contact_keys]
-        self._pack(self._buf, self._off,
-                   a.k, *a.q, *a.qd, *a.tau_ext, *a.tau_cmd, *a.e, *a.q_d, *a.qd_d, *a.qdd_d,
-                   *a.r, *a.rhat, *a.replica, a.n, a.n_replica, a.sample_k, *a.theta_hat,
-                   b.k, *b.q, *b.qd, *b.tau_ext, *b.tau_cmd, *b.e, *b.q_d, *b.qd_d, *b.qdd_d,
-                   *b.r, *b.rhat, *b.replica, b.n, b.n_replica, b.sample_k, *b.theta_hat,
-                   *extra, *(scheme_m or ()), *(scheme_s or ()))
-        self._off += self._tick_bytes
+        buf, off, pack = self._buf, self._off, self._pack_row
+        _pack_record(pack, buf, off, rec_m)
+        _pack_record(pack, buf, off + ROW_BYTES, rec_s)
+        if self._pack_tail is not None:
+            extra = [] if contact is None else [contact[key] for key in self._contact_keys]
+            self._pack_tail(buf, off + 2 * ROW_BYTES, *extra, *(scheme_m or ()),
+                            *(scheme_s or ()))
+        self._off = off + self._tick_bytes
         if self._off >= self._slot_bytes:
             self._ship()
 
@@ -420,17 +460,21 @@ class LockstepLogSink:
         self._off = 0
 
     def _wait_released(self, batches: int) -> None:
-        """Wait until both writers have copied out ``batches`` batches of this run."""
+        """Wait until both writers have copied out ``batches`` batches of this run (the
+        time waited adds to ``waited_s``)."""
         writers = self._writers
-        deadline = 0.0
+        deadline = t_wait = 0.0
         for w in writers.pair:
             while writers.released(w) < batches:
                 if not deadline:
+                    t_wait = time.perf_counter()
                     deadline = time.monotonic() + self._timeout
                 if w.proc.poll() is not None or time.monotonic() > deadline:
                     self._closed = True
                     raise writers.fail(w, "stopped reading the ticks")
                 time.sleep(2e-4)
+        if t_wait:
+            self.waited_s += time.perf_counter() - t_wait
 
     def event(self, role: str, topic: str, t_ns: int, msg: dict[str, Any]) -> None:
         """Log a rare message on ``/<role>/<topic>`` (a schema of ``EVENT_SCHEMAS``), in
@@ -439,7 +483,9 @@ class LockstepLogSink:
             self._ship()
         pipe = self._send[role]
         pipe.send_bytes(EVENT_MARK)
-        pipe.send_bytes(json.dumps([topic, t_ns, msg]).encode())
+        # pickled, not JSON: the run's closing summary holds a delay per tick (15k for
+        # paper-sim), which json.dumps took ~0.8 ms to write (pickle 0.14), while the run waits
+        pipe.send_bytes(pickle.dumps((topic, t_ns, msg), pickle.HIGHEST_PROTOCOL))
 
     def close(self) -> None:
         """Ship what is left, tell the writers to finish, wait (up to the sink's
@@ -455,8 +501,10 @@ class LockstepLogSink:
             for pipe in self._send.values():
                 pipe.send_bytes(b"")
         finally:
+            t_wait = time.perf_counter()
             deadline = time.monotonic() + self._timeout
             said = [w.reply(deadline - time.monotonic()) for w in writers.pair]
+            self.waited_s += time.perf_counter() - t_wait
             for w, word in zip(writers.pair, said, strict=True):
                 if word != b"d":
                     raise writers.fail(w, "did not finish in time" if word is None

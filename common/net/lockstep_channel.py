@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import heapq
 import itertools
-from array import array
 from collections import deque
 from typing import Any
 
@@ -30,7 +29,7 @@ class LockstepChannel:
         # a constant delay keeps send order: a FIFO of (release, msg) replaces the heap
         self._fixed_ticks = int(round(fixed / dt)) if fixed is not None else None
         self._fifo: deque[tuple[int, Any]] = deque()
-        self.delays_ticks = array("i")  # the first copy's delay by send tick (-1: lost)
+        self.delays_ticks: list[int] = []  # the first copy's delay by send tick (-1: lost)
 
     def send(self, k: int, msg: Any) -> None:
         self.sent += 1
