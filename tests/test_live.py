@@ -210,6 +210,10 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
     for role in ("master", "slave"):
         topics = read_mcap(out / f"{role}.mcap").topics
         assert len(topics[f"/{role}/loop"]) == 5000 and "/loop/timing" not in topics
+        # each tick's hand-off of its sample to Zenoh: after the sample's stamp, within
+        # the tick (the sensing and the message building come first)
+        send_us = sorted(m["send_us"] for _t, m in topics[f"/{role}/loop"])
+        assert send_us[0] > 0 and send_us[len(send_us) // 2] < 500, send_us[::500]
         assert 4 <= len(topics[f"/{role}/status"]) <= 5
 
 

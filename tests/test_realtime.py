@@ -277,6 +277,13 @@ def test_bench_net_layout(tmp_path: Path) -> None:
     assert 0 < t["floor_p50_us"] <= t["floor_p99_us"]
     assert t["ratio_to_floor"]["p50"] == pytest.approx(t["p50_us"] / t["floor_p50_us"])
     assert t["ratio_to_floor"]["p99"] == pytest.approx(t["p99_us"] / t["floor_p99_us"])
+    # timed from the senders' hand-off to Zenoh, as the floor; a sample's age adds the
+    # sender's work before the hand-off (> 0 for every message), so every percentile of
+    # the age is above the transport's
+    age = t["sample_age"]
+    for key in ("p50_us", "p99_us", "max_us"):
+        assert age[key] > t[key], key
+    assert age["ratio_to_floor"]["p50"] == pytest.approx(age["p50_us"] / t["floor_p50_us"])
     # the loops' floor: two bare loops, before and after; the better measurement of each
     # figure, and the programs' figures over it
     lf = res["loop_floor"]
@@ -292,8 +299,9 @@ def test_bench_net_layout(tmp_path: Path) -> None:
             res["loop"][name]["missed_frac"] / lf["missed_frac"]))
     # stages of the messages matched in the relay's and receivers' logs, in causal order
     st = res["stages"]
-    for name in ("hop1", "relay", "hop2", "drain"):
+    for name in ("send", "hop1", "relay", "hop2", "drain"):
         assert st[name]["p50_us"] > 0, name
+    assert st["send"]["p50_us"] < t["p50_us"]
     assert res["messages"]["slave"]["lost"] == 0
 
 

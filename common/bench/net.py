@@ -9,13 +9,19 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
   loop; its figure is its scheduler's release lateness (actual minus intended release
   of every packet), ``missed_frac`` the fraction of releases more than 1 ms late;
 * ``transport_0ms``: one-way delay master -> relay -> slave and back (two Zenoh hops,
-  measured by the receivers on the shared clock), ``p50_us``, ``p99_us``, ``max_us``,
-  per direction under ``by_direction``;
+  on the shared clock) from the sender's hand-off of the sample to Zenoh (just before
+  encode and ``put``, where the floor's bare publisher stamps) to the receiver's
+  subscriber callback, ``p50_us``, ``p99_us``, ``max_us``, per direction under
+  ``by_direction``; ``transport_0ms.sample_age``: the same from the sample's own time
+  stamp, the start of the sender's tick (the delay the receiver measures and the
+  predictors compensate), which adds the sender's sensing, external torque,
+  ``begin_tick`` and message building before the hand-off (``stages.send``);
 * ``transport_0ms.floor_p50_us``, ``floor_p99_us`` and ``ratio_to_floor.{p50,p99}``: the
   same two hops with nothing of the project in between (Python publisher -> Python
   process republishing in its subscriber callback -> Python subscriber, same transport
   settings and priority; :mod:`common.bench.zenoh_floor`), measured in the same run
   before and after the programs run (while they are not running), best of the two;
+  ``sample_age.ratio_to_floor`` divides the sample age by the same floor;
 * ``loop_floor``: the loops' floor (:mod:`common.bench.loop_floor`): two bare 1 kHz loops
   at once, with the programs' period, spin and priority and no work in the tick, before
   and after the programs run; the worse loop of each measurement and, as ``loop_floor``'s
@@ -24,8 +30,9 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
   any tick): on a machine that takes the CPU away for milliseconds, a loop doing nothing
   misses ticks too;
 * ``stages``: where the transport time goes, per message matched by sequence number
-  in the relay's and the receivers' logs: ``hop1`` (sender's stamp before ``put`` ->
-  the relay's subscriber callback), ``relay`` (that callback -> the copy is published:
+  in the senders' loop logs (``send_us``), the relay's and the receivers' logs: ``send``
+  (the sample's stamp -> its hand-off to Zenoh), ``hop1`` (the hand-off -> the relay's
+  subscriber callback), ``relay`` (that callback -> the copy is published:
   the link model's decision, and at 0 ms the publish from the callback itself; a
   delayed copy waits for the scheduler thread's sleep and spin), ``hop2`` (relay publish ->
   the receiver's callback) and ``drain`` (receiver's callback -> the start of the
@@ -81,11 +88,40 @@ def _pcts_us(x: np.ndarray) -> dict[str, float]:
             "max_us": float(x.max())}
 
 
+def send_us_by_k(side: Any, role: str) -> np.ndarray:
+    """A program's ``send_us`` (its sample's stamp -> the hand-off to the transport) by
+    tick k, the index; NaN for a tick it did not log (or a log from before the field)."""
+    timing = loop_table(side, role)
+    if timing is None or not len(timing["k"]):
+        return np.zeros(0)
+    k = np.asarray(timing["k"], dtype=np.int64)
+    ok = k >= 0
+    out = np.full(int(k[ok].max()) + 1 if ok.any() else 0, np.nan)
+    out[k[ok]] = np.asarray(timing["send_us"], dtype=float)[ok]
+    return out
+
+
+def _at(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``values[index]``, NaN where the index is outside ``values``."""
+    inside = (index >= 0) & (index < values.size)
+    out = np.full(index.shape, np.nan)
+    out[inside] = values[index[inside]]
+    return out
+
+
 def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The benchmark figures of a finished run folder."""
+    """The benchmark figures of a finished run folder.
+
+    ``transport_0ms`` is timed from the sender's hand-off to the transport (encode and
+    ``put``), where the floor's bare publisher stamps its samples; ``sample_age`` is the
+    same from the sample's own stamp (the start of the sender's tick: what the receiver
+    measures as the delay), which adds the sender's sensing and controller work before
+    the hand-off (``stages.send``)."""
     run = load_run(out)
     sides = {"master": run.master, "slave": run.slave_raw}
+    send_us = {role: send_us_by_k(side, role) for role, side in sides.items()}
     loop: dict[str, Any] = {}
+    ages: dict[str, np.ndarray] = {}
     delays: dict[str, np.ndarray] = {}
     messages: dict[str, Any] = {}
     for role, side in sides.items():
@@ -94,10 +130,13 @@ def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
         loop[role] = {k: summ[k] for k in LOOP_KEYS} | {"missed_ticks": summ["missed_ticks"]}
         rx = side.tables.get(f"/{role}/rx") or empty_rx()
         d = "m2s" if role == "slave" else "s2m"
-        us = rx["delay_s"][rx["accepted"]] * 1e6
-        delays[d] = us[np.isfinite(us)]
-        peer = sides["slave" if role == "master" else "master"]
-        messages[role] = rx_summary(rx, len(peer.t))
+        peer_role = "slave" if role == "master" else "master"
+        accepted = rx["accepted"]
+        us = rx["delay_s"][accepted] * 1e6
+        handoff = us - _at(send_us[peer_role], rx["seq"][accepted])  # the sender's seq = k
+        ages[d] = us[np.isfinite(us)]
+        delays[d] = handoff[np.isfinite(handoff)]
+        messages[role] = rx_summary(rx, len(sides[peer_role].t))
     relay_msgs = read_mcap(out / "relay.mcap").topics
     errs = np.array([e / 1e3 for d in ("m2s", "s2m")
                      for _, m in relay_msgs.get(f"/link/{d}", []) for e in m["release_error_ns"]])
@@ -106,32 +145,45 @@ def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
                      "lateness_p999_us": rel["p999_us"], "lateness_max_us": rel["max_us"],
                      "missed_frac": float(np.mean(errs > 1000.0)) if errs.size else 0.0,
                      "source": "release lateness (no fixed-rate loop)"}
-    both = np.concatenate([delays["m2s"], delays["s2m"]])
-    transport = {k: v for k, v in _pcts_us(both).items() if k != "p999_us"}
-    transport["by_direction"] = {d: _pcts_us(x) for d, x in delays.items()}
+
+    def figures(per_direction: dict[str, np.ndarray]) -> dict[str, Any]:
+        both = np.concatenate([per_direction["m2s"], per_direction["s2m"]])
+        fig: dict[str, Any] = {k: v for k, v in _pcts_us(both).items() if k != "p999_us"}
+        fig["by_direction"] = {d: _pcts_us(x) for d, x in per_direction.items()}
+        return fig
+
+    transport = figures(delays)
+    transport["sample_age"] = figures(ages)
     return {"loop": loop, "transport_0ms": transport, "relay_release_error": rel,
-            "stages": transport_stages(sides, relay_msgs), "rss_mb": dict(rss or {}),
+            "stages": transport_stages(sides, relay_msgs, send_us), "rss_mb": dict(rss or {}),
             "messages": messages}
 
 
-def transport_stages(sides: dict[str, Any], relay_msgs: dict[str, list]) -> dict[str, Any]:
-    """p50/p99 [us] of each stage a message passes (see the module doc), both directions."""
-    parts: dict[str, list[np.ndarray]] = {"hop1": [], "relay": [], "hop2": [], "drain": []}
+def transport_stages(sides: dict[str, Any], relay_msgs: dict[str, list],
+                     send_us: dict[str, np.ndarray]) -> dict[str, Any]:
+    """p50/p99 [us] of each stage a message passes (see the module doc), both directions;
+    ``send_us``: each sender's :func:`send_us_by_k`."""
+    parts: dict[str, list[np.ndarray]] = {"send": [], "hop1": [], "relay": [], "hop2": [],
+                                          "drain": []}
     for role, side in sides.items():
         d = "m2s" if role == "slave" else "s2m"
+        sender = send_us["slave" if role == "master" else "master"]
         released = {m["seq"]: (m["t_arrival_ns"], m["actual_release_ns"][0])
                     for _, m in relay_msgs.get(f"/link/{d}", [])
                     if m["seq"] is not None and m["actual_release_ns"]}
         t0_ns = int(side.metadata.get("t0_ns", 0) or 0)
         rx = side.tables.get(f"/{role}/rx") or empty_rx()
-        rows = [(t_send, *released[seq], t_recv, t) for seq, t_send, t_recv, t, ok
+        rows = [(t_send, *released[seq], t_recv, t, seq) for seq, t_send, t_recv, t, ok
                 in zip(rx["seq"].tolist(), rx["t_send_ns"].tolist(), rx["t_recv_ns"].tolist(),
                        rx["t"].tolist(), rx["accepted"].tolist(), strict=True)
                 if ok and seq in released]
         if not rows:
             continue
         a = np.array(rows, dtype=np.float64)
-        parts["hop1"].append((a[:, 1] - a[:, 0]) / 1e3)
+        send = _at(sender, a[:, 5].astype(np.int64))
+        known = np.isfinite(send)
+        parts["send"].append(send[known])
+        parts["hop1"].append((a[known, 1] - a[known, 0]) / 1e3 - send[known])
         parts["relay"].append((a[:, 2] - a[:, 1]) / 1e3)
         parts["hop2"].append((a[:, 3] - a[:, 2]) / 1e3)
         if t0_ns:  # the tick that read it started at t0 + k dt + its lateness
@@ -230,6 +282,9 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
         t["floor_p99_us"] = min(f["p99_us"] for f in floors)
         t["ratio_to_floor"] = {"p50": t["p50_us"] / t["floor_p50_us"],
                                "p99": t["p99_us"] / t["floor_p99_us"]}
+        age = t["sample_age"]
+        age["ratio_to_floor"] = {"p50": age["p50_us"] / t["floor_p50_us"],
+                                 "p99": age["p99_us"] / t["floor_p99_us"]}
         t["floor_runs"] = floors
     result["cpus"] = os.cpu_count()
     result["exit_codes"] = res["exit_codes"]
@@ -272,11 +327,16 @@ def print_net_table(r: dict[str, Any]) -> None:
                   f"{role} {_ratio(x['p99'])} / {_ratio(x['missed'])}"
                   for role, x in ratios.items()))
     t = r["transport_0ms"]
+    age = t["sample_age"]
     print(f"  transport 0 ms (2 hops)  p50 {t['p50_us']:.0f} us, p99 {t['p99_us']:.0f} us, "
-          f"max {t['max_us']:.0f} us")
-    print(f"  floor (republisher)      p50 {t['floor_p50_us']:.0f} us, p99 "
-          f"{t['floor_p99_us']:.0f} us; ratio p50 {t['ratio_to_floor']['p50']:.2f}, "
-          f"p99 {t['ratio_to_floor']['p99']:.2f}")
+          f"max {t['max_us']:.0f} us (from the hand-off to Zenoh)")
+    print(f"  sample age at arrival    p50 {age['p50_us']:.0f} us, p99 {age['p99_us']:.0f} us, "
+          f"max {age['max_us']:.0f} us (from the sample's stamp)")
+    if "floor_p50_us" in t:
+        print(f"  floor (republisher)      p50 {t['floor_p50_us']:.0f} us, p99 "
+              f"{t['floor_p99_us']:.0f} us; ratio p50 {t['ratio_to_floor']['p50']:.2f}, "
+              f"p99 {t['ratio_to_floor']['p99']:.2f} (sample age: "
+              f"{age['ratio_to_floor']['p50']:.2f}, {age['ratio_to_floor']['p99']:.2f})")
     st = r["stages"]
     print("  stages p50 / p99 [us]    " + ", ".join(
         f"{name} {v['p50_us']:.0f} / {v['p99_us']:.0f}" for name, v in st.items()))

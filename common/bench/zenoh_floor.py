@@ -3,13 +3,14 @@
 Three Python processes on loopback, with the transport settings of a real run (peer
 mode, explicit endpoints, Zenoh's lowlatency transport when asked, congestion control
 BLOCK, SCHED_FIFO where permitted): this process publishes encoded ``StateMsg``
-samples at 1 kHz (stamped with ``time.time_ns()`` just before ``put``, as the master and
-slave do); a *republisher* process (in the relay's place: it listens, the others
-connect) puts every payload it receives on a second key from inside its subscriber
-callback; a subscriber process (``python -m common.bench.transport sink``) stamps each
-arrival in its callback. The one-way delay is ``t_recv - t_send`` on the shared
-clock, over the same two Zenoh hops as master -> relay -> slave, with nothing of the
-project in between: the floor the project's transport figure is divided by.
+samples at 1 kHz (stamped with ``time.time_ns()`` just before encode and ``put``, the
+instant the master and slave log as their hand-off to the transport); a *republisher*
+process (in the relay's place: it listens, the others connect) puts every payload it
+receives on a second key from inside its subscriber callback; a subscriber process
+(``python -m common.bench.transport sink``) stamps each arrival in its callback. The
+one-way delay is ``t_recv - t_send`` on the shared clock, over the same two Zenoh hops
+as master -> relay -> slave, with nothing of the project in between: the floor the
+project's transport figure is divided by.
 
 Run as ``python -m common.bench.zenoh_floor --listen ENDPOINT --rx KEY --tx KEY`` it is
 the republisher (prints ``ready``, exits when its standard input closes).

@@ -67,7 +67,10 @@ LOOP_SCHEMA: dict[str, Any] = {
     "properties": {"t": {"type": "number"}, "k": {"type": "integer"},
                    "lateness_us": {"type": "number",
                                    "description": "start of the tick after its deadline"},
-                   "missed": {"type": "boolean", "description": "a catch-up tick"}},
+                   "missed": {"type": "boolean", "description": "a catch-up tick"},
+                   "send_us": {"type": "number",
+                               "description": "the sample's time stamp (the start of the "
+                               "tick) to its hand-off to the transport (encode and put)"}},
     "required": ["t", "k", "lateness_us", "missed"]}
 TIMING_SCHEMA = LOOP_SCHEMA  # the name of earlier versions
 STATUS_SCHEMA: dict[str, Any] = {

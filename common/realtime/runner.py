@@ -119,6 +119,8 @@ class RealtimeRunner:
         self.sample: PeerSample | None = None
         self.sample_msg: StateMsg | None = None
         self.msg = StateMsg(kind=KIND[role], seq=0, k=0, t_ns=0)
+        # when this tick's sample was handed to the transport (encode and put), CLOCK_REALTIME
+        self.handoff_ns = 0
         self.status_every = int(round(1.0 / dt))
         self.win_late_max = 0.0
         self.win_sync = float("nan")
@@ -221,6 +223,7 @@ class RealtimeRunner:
         msg.peer_delay_steps = out.peer_delay_steps
         msg.peer_seq = self.sample_msg.seq if self.sample_msg is not None else -1
         msg.playout = self.input.announcement()
+        self.handoff_ns = time.time_ns()  # where a bare publisher stamps (the transport floor)
         self.link.put(encode(msg))
 
     def receive(self, k: int, t: float) -> PeerSample | None:
@@ -316,7 +319,8 @@ class RealtimeRunner:
         if self.contact is not None:
             self.contact.write(k, t, t_ns, self.side.contact_info())
         self.log.write(self.ch_timing, t_ns, {"t": t, "k": k, "lateness_us": lateness_us,
-                                              "missed": catchup})
+                                              "missed": catchup,
+                                              "send_us": (self.handoff_ns - t_ns) / 1e3})
         if self.input.events:
             self._write_events(t_ns)
         if catchup:

@@ -39,7 +39,7 @@ import orjson
 import zstandard
 
 #: Bump when the layout or what load_side decodes changes: older caches are ignored.
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 _MAGIC = b"TLRCACHE"
 _U64 = struct.Struct("<Q")
 _MCAP_MAGIC = b"\x89MCAP0\r\n"

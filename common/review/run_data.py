@@ -64,7 +64,8 @@ _FIELDS = {
 #: The receiver's ``/<role>/rx`` and the loop's ``/<role>/loop`` (or ``/loop/timing``).
 RX_TABLE: TableSpec = {"t": "f", "seq": "i", "k": "i", "t_send_ns": "i", "t_recv_ns": "i",
                        "delay_s": "f", "accepted": "?", "reason": "s"}
-LOOP_TABLE: TableSpec = {"t": "f", "k": "i", "lateness_us": "f", "missed": "?"}
+LOOP_TABLE: TableSpec = {"t": "f", "k": "i", "lateness_us": "f", "missed": "?",
+                         "send_us": "f"}  # send_us: NaN in logs from before it was added
 #: Topics the review never reads: the 3D view's markers and transforms.
 SKIPPED = ("/{role}/tf", "/{role}/scene")
 
