@@ -130,7 +130,7 @@ class RxFilter:
             return None
         if is_hello(data):
             hello = parse_hello(data)
-            # a genuine start-up hello is sent until t0 (on the sender's clock)
+            # a genuine start-up hello is sent before t0 (on the sender's clock)
             t0 = self.t0_send_ns if self.t0_send_ns is not None else self.min_send_ns
             late = hello is not None and (t0 is None or hello["t"] < t0 + self.early_ns)
             self.count_undecodable("late_hello" if late else "hello_lookalike")

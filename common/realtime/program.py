@@ -6,7 +6,7 @@ A side program (``master_app.program``, ``slave_app.program``) reads::
         side = MasterSide.from_scenario(program.scenario, gui=opts.gui)
         node = program.scenario.make_scheme("master", opts.predictor)  # [scheme]
         program.connect()                               # Zenoh link, clock sync, MCAP log
-        t0 = program.wait_for_peer(side)                # hellos through the relay until t0
+        t0 = program.wait_for_peer(side)                # hellos through the relay, then t0
         summary = RealtimeRunner(program, side, node).run(t0)
     return program.exit_status
 
@@ -16,7 +16,8 @@ sessions, restores the interpreter's switch interval and closes the MCAP log (a
 complete, indexed file).
 
 Start-up (:meth:`SideProgram.wait_for_peer`): each side sends *hello* messages
-(:mod:`common.net.hello`) through the relay until t0. Either t0 (CLOCK_REALTIME ns) is
+(:mod:`common.net.hello`) through the relay until just before t0 (``SETUP_LEAD_NS``: the
+loop's own set-up follows, and its first tick is due at t0). Either t0 (CLOCK_REALTIME ns) is
 given with ``--t0-ns`` (``teleop up`` does that), or the master picks
 ``t0 = now + margin`` when it first hears the slave and announces it in its hellos
 (margin = ``--start-margin`` plus the scenario's m2s delay), and the slave adopts it.
@@ -45,6 +46,11 @@ from common.realtime.options import RtOptions, default_out
 from common.review.run_scenario import SCENARIO_TOML_KEY, scenario_toml, scheme_metadata
 from common.scenario import Scenario, load_scenario, safeguard_warnings
 from common.world.side import Side
+
+#: the start-up hellos end this long before t0, so that the loop's set-up (priorities, a
+#: full garbage collection before freezing the heap: ~13 ms in all on the 2-vCPU machine)
+#: is done by t0; when it ran after t0, every run began with ~12 catch-up ticks
+SETUP_LEAD_NS = 100_000_000
 
 
 def say(role: str, text: str) -> None:
@@ -254,8 +260,8 @@ class SideProgram:
                         q=list(q), qd=list(qd))
 
     def wait_for_peer(self, side: Side) -> int | None:
-        """Exchange hellos through the relay until t0; return t0 (our clock) or None
-        (stopped, or gave up: :attr:`exit_status` says which)."""
+        """Exchange hellos through the relay until ``SETUP_LEAD_NS`` before t0; return t0
+        (our clock) or None (stopped, or gave up: :attr:`exit_status` says which)."""
         t0 = self._handshake(self.initial_message(side))
         if t0 is None:
             self.exit_status = 130 if self.stop.requested else 3
@@ -286,7 +292,7 @@ class SideProgram:
         while not self.stop.requested:
             now_m = time.monotonic()
             now_ns = time.time_ns()
-            if t0 is not None and now_ns >= t0:
+            if t0 is not None and now_ns >= t0 - SETUP_LEAD_NS:
                 break
             if now_m >= next_hello:
                 hello_msg.t_ns = now_ns
