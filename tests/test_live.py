@@ -208,8 +208,13 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
     from common.logs.mcap_read import read_mcap
 
     for role in ("master", "slave"):
-        topics = read_mcap(out / f"{role}.mcap").topics
+        contents = read_mcap(out / f"{role}.mcap")
+        topics = contents.topics
         assert len(topics[f"/{role}/loop"]) == 5000 and "/loop/timing" not in topics
+        # the loop's set-up was done before t0 (the start-up hellos end SETUP_LEAD_NS
+        # before it), so tick 0 is not a catch-up
+        summary = contents.metadata["rt_summary"]
+        assert json.loads(summary["setup_end_after_t0_us"]) < 0, summary
         # each tick's hand-off of its sample to Zenoh: after the sample's stamp, within
         # the tick (the sensing and the message building come first)
         send_us = sorted(m["send_us"] for _t, m in topics[f"/{role}/loop"])

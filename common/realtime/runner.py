@@ -124,6 +124,7 @@ class RealtimeRunner:
         self.status_every = int(round(1.0 / dt))
         self.win_late_max = 0.0
         self.win_sync = float("nan")
+        self.setup_end_after_t0_us = 0.0
         self.last_delay = float("nan")
         self.filter: RxFilter | None = None
         self.ticks: DurationSketch | None = None
@@ -172,6 +173,8 @@ class RealtimeRunner:
         # review reports (the RateLoop's own stats see only the ticks it returns), in a
         # fixed-size sketch: memory does not grow with the run's length
         self.ticks = DurationSketch()
+        # the set-up's end against t0 (< 0: done in time for tick 0; see SETUP_LEAD_NS)
+        self.setup_end_after_t0_us = (time.time_ns() - t0_ns) / 1e3
         loop.start(time.monotonic_ns() + (t0_ns - time.time_ns()))
         say(role, f"running {program.duration:g} s at {1 / dt:.0f} Hz")
         stop = program.stop
@@ -376,4 +379,5 @@ class RealtimeRunner:
             "counters": dict(self.counters), "clock": program.clock,
             **({"live": self.live.stats} if self.live is not None else {}),
             "limits": self.side.limiter.counts(),
+            "setup_end_after_t0_us": self.setup_end_after_t0_us,
         }
