@@ -69,6 +69,7 @@ import numpy as np
 
 from common.logs.live import DEFAULT_RATE_HZ
 from common.logs.mcap_read import empty_table, read_mcap
+from common.net.peer_link import KIND, PEER
 from common.net.zenoh_io import free_port
 from common.realtime.launcher import UpOptions, run_up
 from common.realtime.rate_loop import cpu_times, steal_time_fraction
@@ -129,8 +130,8 @@ def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
         summ = loop_summary(timing if timing is not None else empty_table(LOOP_TABLE))
         loop[role] = {k: summ[k] for k in LOOP_KEYS} | {"missed_ticks": summ["missed_ticks"]}
         rx = side.tables.get(f"/{role}/rx") or empty_rx()
-        d = "m2s" if role == "slave" else "s2m"
-        peer_role = "slave" if role == "master" else "master"
+        peer_role = PEER[role]
+        d = KIND[peer_role]  # the direction this side receives
         accepted = rx["accepted"]
         us = rx["delay_s"][accepted] * 1e6
         handoff = us - _at(send_us[peer_role], rx["seq"][accepted])  # the sender's seq = k
@@ -166,8 +167,8 @@ def transport_stages(sides: dict[str, Any], relay_msgs: dict[str, list],
     parts: dict[str, list[np.ndarray]] = {"send": [], "hop1": [], "relay": [], "hop2": [],
                                           "drain": []}
     for role, side in sides.items():
-        d = "m2s" if role == "slave" else "s2m"
-        sender = send_us["slave" if role == "master" else "master"]
+        d = KIND[PEER[role]]  # the direction this side receives
+        sender = send_us[PEER[role]]
         released = {m["seq"]: (m["t_arrival_ns"], m["actual_release_ns"][0])
                     for _, m in relay_msgs.get(f"/link/{d}", [])
                     if m["seq"] is not None and m["actual_release_ns"]}
