@@ -45,6 +45,6 @@ class MasterSide(Side):
         """tau_op(t) from the operator model (it may depend on the arm's state)."""
         return self.operator.torque(t, q, qd)
 
-    def apply_torque(self, tau: list[float], tau_ext: list[float]) -> None:
-        """tau_m + tau_op act on the arm for one period (eq. 1)."""
-        self.arm.step([tau[0] + tau_ext[0], tau[1] + tau_ext[1]])
+    def command_torque(self, tau: list[float], tau_ext: list[float]) -> None:
+        """tau_m + tau_op act on the arm for the next period (eq. 1)."""
+        self.arm.command([tau[0] + tau_ext[0], tau[1] + tau_ext[1]])

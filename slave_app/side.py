@@ -46,9 +46,9 @@ class SlaveSide(Side):
         """tau_env measured after the last physics step (the torque the arm applies to it)."""
         return self.environment.measure(q, qd)
 
-    def apply_torque(self, tau: list[float], tau_ext: list[float]) -> None:
+    def command_torque(self, tau: list[float], tau_ext: list[float]) -> None:
         """tau_s acts on the arm; the environment acts through the physics step itself."""
-        self.arm.step(tau)
+        self.arm.command(tau)
 
     def contact_info(self) -> dict[str, float]:
         return self.environment.contact_info()

@@ -89,6 +89,28 @@ def test_ticks_are_not_early() -> None:
     assert loop.stats.samples_ns().min() >= 0
 
 
+def test_work_before_the_spin_runs_in_the_wait_and_never_when_late() -> None:
+    """``wait(before_spin)``: called once per wait, ``lead_ns`` before the deadline, and
+    the tick still starts on time; a wait for a tick already due skips it (the caller
+    does that work itself first)."""
+    loop = RateLoop(2 * PERIOD, spin_ns=300_000, lead_ns=800_000)
+    loop.start(time.monotonic_ns() + PERIOD)
+    called = 0
+    for _ in range(20):
+        calls: list[int] = []
+        k = loop.wait(lambda calls=calls: calls.append(time.monotonic_ns()))
+        assert len(calls) <= 1
+        if calls:  # a wait that slept: before the deadline, and the tick on time
+            called += 1
+            assert loop.deadline_ns(k) - 800_000 <= calls[0] < loop.deadline_ns(k)
+            assert loop.deadline_ns(k) <= time.monotonic_ns()
+    assert called >= 15  # a wait finds its tick already due only after a stall
+    time.sleep(0.005)  # the next tick is due already
+    calls = []
+    loop.wait(lambda: calls.append(time.monotonic_ns()))
+    assert calls == []
+
+
 def test_explicit_start_time() -> None:
     loop = RateLoop(2 * PERIOD)
     t0 = time.monotonic_ns() + 5 * PERIOD

@@ -337,6 +337,76 @@ def test_hmac_tag_is_checked_before_decoding() -> None:
     assert f.offer_bytes(signer.verify(signed), T0 + 10 * MS) is not None
 
 
+def _mixed_arrivals(n: int, seed: int = 7) -> list[tuple[bytes, int, set[str]]]:
+    """A receiver's arrivals of a run with every defect mixed in, each with the reasons the
+    filter may give it ("" = accepted): genuine ticks (accepted), resends of earlier ticks
+    (duplicate if accepted before, stale if not, accepted if newer than the newest
+    accepted), implausible torque, a huge sequence number, a future tick, the
+    other kind, a bad HMAC tag, oversized, garbage, truncated and hello-like bytes."""
+    import dataclasses
+    import random
+
+    from common.net.hello import encode_hello
+    from common.net.msg_auth import BAD_TAG
+
+    rng = random.Random(seed)
+    out: list[tuple[bytes, int, set[str]]] = []
+    accepted, newest = set(), -1  # what a correct filter has accepted so far
+    for k in range(n):
+        now = T0 + k * DT + 300 * MS
+        good = encode(tick(k))
+        m = max(0, k - rng.randint(1, 5))  # a resend of an earlier tick
+        resend = "" if m > newest else "duplicate" if m in accepted else "stale"
+        defects: list[tuple[bytes, set[str]]] = [
+            (encode(tick(m)), {resend}),
+            (encode(tick(k, tau=[1000.0, 0.0])), {"implausible"}),
+            (encode(tick(k, seq=2**62)), {"seq_window"}),
+            (encode(dataclasses.replace(tick(k), k=k + 10**6)), {"future"}),
+            (encode(StateMsg(kind="s2m", seq=k, k=k, t_ns=T0 + k * DT)), {"kind"}),
+            (BAD_TAG, {"auth"}), (good + bytes(5000), {"oversized"}),
+            (rng.randbytes(rng.randint(1, 200)), {"undecodable", "type", "hello_lookalike"}),
+            (good[:rng.randint(1, len(good) - 1)], {"undecodable"}),
+            (encode_hello(tick(k), 0, 0), {"hello_lookalike"}),
+            (encode_hello(tick(0, late_ns=-50 * MS), 0, 0), {"late_hello"}),
+        ]
+        data, expected = (good, {""}) if rng.random() < 0.5 else rng.choice(defects)
+        if expected == {""}:
+            seq = k if data is good else m
+            accepted.add(seq)
+            newest = seq
+        out.append((data, now, expected))
+    return out
+
+
+def test_judging_bytes_in_another_thread_gives_each_arrival_its_verdict() -> None:
+    """The real-time runner judges what needs only the bytes in the subscriber callback's
+    thread (``judge_bytes``) and counts in its tick (``offer_judged``): over a stream with
+    every defect, each arrival gets the verdict its defect calls for, the same as
+    ``offer_bytes`` in one step; judging changes nothing in the filter."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    arrivals = _mixed_arrivals(3000)
+    one_step, apart = timeline_filter(), timeline_filter()
+    before = dict(vars(apart), counts=dict(apart.counts))
+    with ThreadPoolExecutor(1) as callback_thread:
+        verdicts = list(callback_thread.map(apart.judge_bytes, [a[0] for a in arrivals]))
+    assert dict(vars(apart), counts=dict(apart.counts)) == before
+    for (data, t, expected), verdict in zip(arrivals, verdicts, strict=True):
+        accepted = apart.offer_judged(verdict, t)
+        assert apart.last_reason in expected, (data[:40], apart.last_reason, expected)
+        assert (accepted is not None) == (apart.last_reason == "")
+        assert one_step.offer_bytes(data, t) == accepted
+        assert one_step.last_reason == apart.last_reason
+    assert one_step.counts == apart.counts and one_step.accepted == apart.accepted > 1000
+    assert apart.received == len(arrivals)
+    assert sum(1 for c in apart.counts.values() if c) >= 11  # every defect was in the stream
+    # bytes queued before the callback began judging are judged by offer_judged itself
+    raw_bytes = timeline_filter()
+    for data, t, _ in arrivals:
+        raw_bytes.offer_judged(data, t)
+    assert raw_bytes.counts == apart.counts and raw_bytes.accepted == apart.accepted
+
+
 def test_relay_peeks_the_header_of_a_signed_message() -> None:
     from common.net.msg_auth import MessageSigner
     from netem.relay import peek_header

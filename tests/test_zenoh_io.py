@@ -239,3 +239,57 @@ def test_callback_thread_runs_within_its_priority_budget() -> None:
     finally:
         close_session(b, sub)
         close_session(a, pub)
+
+
+def test_peer_link_judges_signed_arrivals_in_the_callback_thread() -> None:
+    """``PeerLink.judge_arrivals``: each arrival is HMAC-verified and judged in the
+    subscriber callback's thread as it arrives, and ``drain`` returns the verdicts; what
+    arrived before the call, or after ``prepare_until_ns``, comes out as verified bytes.
+    A message with a wrong tag or none is judged ``auth``, a genuine one decodes."""
+    import threading
+
+    from common.net.msg_auth import MessageSigner
+    from common.net.peer_link import RX_KEY, PeerLink
+    from common.net.rx_filter import Decoded, Undecodable
+
+    port = free_port()
+    relay = open_session(make_config(listen=[ep(port)]))
+    signer, stranger = MessageSigner(b"k" * 32), MessageSigner(b"x" * 32)
+    link = PeerLink("slave", connect=ep(port), listen=ep(free_port()), signer=signer)
+    pub = declare_state_publisher(relay, RX_KEY["slave"])
+    judged_in: set[int] = set()
+    rx = RxFilter("m2s")
+
+    def judge(data: bytes) -> object:
+        judged_in.add(threading.get_ident())
+        return rx.judge_bytes(data)
+
+    def msg(seq: int) -> bytes:
+        return encode(StateMsg(kind="m2s", seq=seq, k=seq, t_ns=time.time_ns()))
+
+    def send_three(seq: int) -> list[tuple[object, int]]:
+        for payload in (signer.sign(msg(seq)), stranger.sign(msg(seq + 1)), msg(seq + 2)):
+            pub.put(payload)
+        got: list[tuple[object, int]] = []
+        assert wait_until(lambda: bool(got.extend(link.drain())) or len(got) >= 3)
+        return got
+
+    try:
+        assert wait_until(lambda: pub.matching_status.matching, 10.0)
+        before = [p for p, _ in send_three(0)]
+        assert type(before[0]) is bytes  # verified: the tag is off
+        assert rx.offer_judged(before[0], time.time_ns()).seq == 0
+        assert [rx.judge_bytes(p) for p in before[1:]] == [Undecodable("auth")] * 2
+        link.judge_arrivals(judge)
+        after = [p for p, _ in send_three(10)]
+        assert type(after[0]) is Decoded and after[0].msg.seq == 10
+        assert after[1:] == [Undecodable("auth")] * 2
+        assert judged_in and threading.get_ident() not in judged_in
+        # while the loop ticks (prepare_until_ns in the past), arrivals stay bytes
+        link.queue.prepare_until_ns = 0
+        ticking = [p for p, _ in send_three(20)]
+        assert type(ticking[0]) is bytes and rx.judge_bytes(ticking[0]).msg.seq == 20
+        assert [rx.judge_bytes(p) for p in ticking[1:]] == [Undecodable("auth")] * 2
+    finally:
+        close_session(relay, pub)
+        link.close()

@@ -47,11 +47,11 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
 Numbers are reported, never asserted; the machine is shared and noisy, and the same
 configuration varies by a factor of two or more between runs. On the 2-vCPU development
 machine, quiet, with the defaults (SCHED_FIFO 50 for the loops, 51 for the subscriber
-callbacks within their budget, 100 us spin), eight runs: loop p99 163-450 us,
-0.08-0.55 % of ticks caught up late, transport p50 551-676 us and p99 1.7-2.4 ms
-(1.53-1.82 / 2.0-3.8 times the floor), relay release error p99 143-216 us; without
-SCHED_FIFO (``--rt-priority 0``) 0.5-0.6 % of ticks are late and p99 is 0.5-0.7 ms. See
-the README's benchmark section.
+callbacks within their budget, 100 us spin), three runs: loop p99 17-90 us, 0.0-0.37 % of
+ticks caught up late (the 0.37 %: one stall of both programs at once), transport p50
+394-403 us and p99 1.1-1.3 ms (1.20-1.21 / 2.39-2.62 times the floor), relay release
+error p99 115-118 us; without SCHED_FIFO (``--rt-priority 0``) an earlier round measured
+0.5-0.6 % of ticks late and p99 0.5-0.7 ms. See the README's benchmark section.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ queueing subscriber, and closes them in the right order.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from common.net.auth import apply_auth
@@ -61,6 +62,7 @@ class PeerLink:
         except BaseException:
             self.close()
             raise
+        self.signer = signer
         self.put = self.publisher.put
         self.drain = self.queue.drain
         if signer is not None:  # HMAC on every message (common.net.msg_auth)
@@ -69,11 +71,31 @@ class PeerLink:
             def signed_put(payload: bytes) -> None:
                 put(signer.sign(payload))
 
-            def verified_drain() -> list[tuple[bytes, int]]:
-                return [(p if p is OVERSIZED else (signer.verify(p) or BAD_TAG), t)
+            def verified_drain() -> list[tuple[Any, int]]:
+                # bytes not yet verified; what judge_arrivals' callback made passes as is
+                return [(signer.verify(p) or BAD_TAG
+                         if type(p) is bytes and p is not OVERSIZED else p, t)
                         for p, t in drain()]
 
             self.put, self.drain = signed_put, verified_drain
+
+    def judge_arrivals(self, judge: Callable[[bytes], object]) -> None:
+        """From now on, run ``judge`` on each arrival's payload (HMAC-verified first, when
+        messages are signed) in the subscriber callback's thread, as it arrives, and let
+        :meth:`drain` return its verdicts in place of the bytes (arrivals queued before
+        this call stay bytes). The real-time runner passes
+        :meth:`~common.net.rx_filter.RxFilter.judge_bytes`: the decoding then happens
+        while the loop sleeps, not in its tick, which on two cores is time the relay's
+        and the peer's transport threads wait for a CPU."""
+        signer = self.signer
+        if signer is None:
+            self.queue.prepare = judge
+            return
+
+        def verify_and_judge(payload: bytes) -> object:
+            return judge(signer.verify(payload) or BAD_TAG)
+
+        self.queue.prepare = verify_and_judge
 
     def relay_reachable(self) -> bool:
         """True while the session is connected to another Zenoh node (the relay; with the

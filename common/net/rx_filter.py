@@ -21,12 +21,28 @@ receiver can judge, *before* a message can reach the node:
 from __future__ import annotations
 
 from collections import deque
+from typing import NamedTuple
 
 from common.net.hello import is_hello, parse_hello
 from common.net.msg_auth import BAD_TAG
 from common.net.wire import ALL_REASONS, MAX_MSG_BYTES, StateMsg, WireError, decode
 
 _VECTORS = ("tau", "r", "q", "qd", "q_d", "qd_d")
+
+
+class Decoded(NamedTuple):
+    """An arrival that decoded (:meth:`RxFilter.judge_bytes`): the message, and whether its
+    physical fields are implausible (the check that :meth:`RxFilter.offer` applies in its
+    order)."""
+
+    msg: StateMsg
+    implausible: bool
+
+
+class Undecodable(NamedTuple):
+    """An arrival rejected before decoding, or by :func:`decode`: the reason counted."""
+
+    reason: str
 
 
 class RxFilter:
@@ -121,27 +137,46 @@ class RxFilter:
     def offer_bytes(self, data: bytes, t_recv_ns: int) -> StateMsg | None:
         """Judge raw bytes (size, hello look-alike, :func:`decode`) and :meth:`offer` the
         message; return it if accepted (otherwise :attr:`last_reason` says why)."""
-        self.last_msg = None
+        return self.offer_judged(self.judge_bytes(data), t_recv_ns)
+
+    def judge_bytes(self, data: bytes) -> Decoded | Undecodable:
+        """The checks of an arrival that need nothing but its bytes and this filter's
+        settings: the HMAC verdict, size, hello look-alike, :func:`decode` and the
+        plausibility of its fields. Changes no state, so the subscriber callback's thread
+        can run it when the sample arrives, while the loop sleeps
+        (:meth:`common.net.peer_link.PeerLink.judge_arrivals`); :meth:`offer_judged`
+        then counts and orders the verdict in the loop."""
         if data is BAD_TAG:  # its HMAC tag was wrong (common.net.msg_auth)
-            self.count_undecodable("auth")
-            return None
+            return Undecodable("auth")
         if len(data) > self.max_bytes:  # before anything else looks at it
-            self.count_undecodable("oversized")
-            return None
+            return Undecodable("oversized")
         if is_hello(data):
             hello = parse_hello(data)
             # a genuine start-up hello is sent before t0 (on the sender's clock)
             t0 = self.t0_send_ns if self.t0_send_ns is not None else self.min_send_ns
             late = hello is not None and (t0 is None or hello["t"] < t0 + self.early_ns)
-            self.count_undecodable("late_hello" if late else "hello_lookalike")
-            return None
+            return Undecodable("late_hello" if late else "hello_lookalike")
         try:
             msg = decode(data, self.expected_kind, self.scheme, self.scheme_fields)
         except WireError as e:
-            self.count_undecodable(e.reason)
+            return Undecodable(e.reason)
+        return Decoded(msg, bool(self.bounds) and self._implausible(msg))
+
+    def offer_judged(self, item: Decoded | Undecodable | bytes,
+                     t_recv_ns: int) -> StateMsg | None:
+        """Count and :meth:`offer` an arrival judged by :meth:`judge_bytes` (raw bytes are
+        judged here first); return the message if accepted (otherwise
+        :attr:`last_reason` says why). The same verdicts, in the same order, as
+        :meth:`offer_bytes`."""
+        if type(item) is bytes:
+            item = self.judge_bytes(item)
+        self.last_msg = None
+        if type(item) is Undecodable:
+            self.count_undecodable(item.reason)
             return None
+        msg, implausible = item
         self.last_msg = msg
-        return msg if self.offer(msg, t_recv_ns) else None
+        return msg if self.offer(msg, t_recv_ns, implausible) else None
 
     def count_undecodable(self, reason: str) -> None:
         """Count a received message rejected before decoding, or by :func:`decode`."""
@@ -161,8 +196,9 @@ class RxFilter:
         pd = msg.peer_delay_steps
         return self.max_peer_delay_steps is not None and pd > self.max_peer_delay_steps
 
-    def offer(self, msg: StateMsg, t_recv_ns: int) -> bool:
-        """Offer a decoded message received at ``t_recv_ns``; return True if it is the newest."""
+    def offer(self, msg: StateMsg, t_recv_ns: int, implausible: bool | None = None) -> bool:
+        """Offer a decoded message received at ``t_recv_ns``; return True if it is the newest.
+        ``implausible``: the verdict of :meth:`judge_bytes` on its fields (None: judge here)."""
         self.received += 1
         delay = t_recv_ns - msg.t_ns + self.offset_ns
         self.last_delay_ns = delay
@@ -184,7 +220,9 @@ class RxFilter:
             ahead = msg.seq - k_sent
             if ahead * self.dt_ns > self.early_ns or -ahead > self.seq_window:
                 return self._reject("seq_window")
-        if self.bounds and self._implausible(msg):
+        if implausible is None:
+            implausible = bool(self.bounds) and self._implausible(msg)
+        if implausible:
             return self._reject("implausible")
         newest = self.newest
         if newest is not None and (msg.seq <= newest.seq or msg.t_ns <= newest.t_ns):

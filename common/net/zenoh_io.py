@@ -158,18 +158,26 @@ class SampleQueue:
     :attr:`oversized`), so big junk costs the loop nothing but a length check.
     :attr:`charge`, when set, is called with each arrival's time in the thread that runs
     the callback (the real-time runner's :class:`~common.realtime.rate_loop.PriorityBudget`
-    moves that thread above the loop this way).
+    moves that thread above the loop this way). :attr:`prepare`, when set, turns each
+    payload into what is queued in place of its bytes, in that thread too (the runner
+    decodes and judges arrivals there, when they arrive, instead of in its tick), for an
+    arrival stamped before :attr:`prepare_until_ns` (CLOCK_REALTIME; the runner moves it
+    to before its next wake-up after every tick, and to 0 while it ticks); if it raises,
+    or later, the bytes are queued as they are.
     """
 
-    __slots__ = ("_q", "charge", "count", "drained", "max_bytes", "oversized")
+    __slots__ = ("_q", "charge", "count", "drained", "max_bytes", "oversized", "prepare",
+                 "prepare_until_ns")
 
     def __init__(self, maxlen: int = 4096, max_bytes: int = MAX_PAYLOAD_BYTES) -> None:
-        self._q: deque[tuple[bytes, int]] = deque(maxlen=maxlen)
+        self._q: deque[tuple[Any, int]] = deque(maxlen=maxlen)
         self.count = 0
         self.drained = 0
         self.oversized = 0
         self.max_bytes = max_bytes
         self.charge: Callable[[int], object] | None = None
+        self.prepare: Callable[[bytes], object] | None = None
+        self.prepare_until_ns = 1 << 63
 
     def __call__(self, sample: zenoh.Sample) -> None:
         t_recv = time.time_ns()
@@ -180,7 +188,12 @@ class SampleQueue:
             self._q.append((OVERSIZED, t_recv))
             self.oversized += 1
         else:
-            self._q.append((payload.to_bytes(), t_recv))
+            data: Any = payload.to_bytes()
+            if self.prepare is not None and t_recv < self.prepare_until_ns:
+                # if it raises, the loop judges the bytes instead
+                with contextlib.suppress(Exception):
+                    data = self.prepare(data)
+            self._q.append((data, t_recv))
         self.count += 1
 
     def __len__(self) -> int:
@@ -192,8 +205,9 @@ class SampleQueue:
         the callback runs concurrently)."""
         return max(0, self.count - len(self._q) - self.drained)
 
-    def drain(self) -> list[tuple[bytes, int]]:
-        """Remove and return every pending ``(payload, t_recv_ns)``, oldest first."""
+    def drain(self) -> list[tuple[Any, int]]:
+        """Remove and return every pending ``(payload, t_recv_ns)``, oldest first (the
+        payload as :attr:`prepare` made it, if set)."""
         out = []
         q = self._q
         while q:

@@ -17,6 +17,7 @@ import gc
 import os
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -91,12 +92,16 @@ class RateLoop:
     """
 
     def __init__(
-        self, period_ns: int = 1_000_000, spin_ns: int = 200_000, capacity: int = 600_000
+        self, period_ns: int = 1_000_000, spin_ns: int = 200_000, capacity: int = 600_000,
+        lead_ns: int = 0,
     ) -> None:
         if period_ns <= 0:
             raise ValueError("period_ns must be > 0")
         self.period_ns = int(period_ns)
         self.spin_ns = max(0, int(spin_ns))
+        #: how long before a deadline :meth:`wait` runs its ``before_spin`` work (at
+        #: least the spin: the work never eats into it)
+        self.lead_ns = max(self.spin_ns, int(lead_ns))
         self.stats = LatenessStats(capacity)
         self.t0_ns = 0
         self.k = -1
@@ -117,8 +122,10 @@ class RateLoop:
         """CLOCK_MONOTONIC deadline of tick ``k``."""
         return self.t0_ns + k * self.period_ns
 
-    def wait(self) -> int:
-        """Block until the next tick is due and return its index."""
+    def wait(self, before_spin: Callable[[], object] | None = None) -> int:
+        """Block until the next tick is due and return its index. ``before_spin``, if
+        given, is called ``lead_ns`` before the deadline, then the wait goes on (sleep,
+        spin) as without it; not when the deadline has passed already (a late tick)."""
         if not self._started:
             self.start()
         period = self.period_ns
@@ -132,6 +139,13 @@ class RateLoop:
             k += skip
             deadline += skip * period
         elif late < 0:
+            if before_spin is not None:
+                early = deadline - self.lead_ns - now
+                if early > 0:
+                    time.sleep(early * 1e-9)
+                if _now() < deadline:
+                    before_spin()
+                now = _now()
             coarse = deadline - self.spin_ns - now
             if coarse > 0:
                 time.sleep(coarse * 1e-9)

@@ -12,7 +12,12 @@ what :mod:`common.lockstep` does for both sides at once:
    ``t_ns`` = CLOCK_REALTIME at the sample) published on ``teleop/<dir>/tx``;
 3. :meth:`receive`: every arrival drained from the link and judged by the
    :class:`~common.net.rx_filter.RxFilter` (malformed, stale, duplicate, ... rejected and
-   counted), each logged on ``/<role>/rx``; the newest accepted message is the peer sample;
+   counted), each logged on ``/<role>/rx``; the newest accepted message is the peer sample.
+   What needs only the bytes (HMAC, size, decoding, plausibility:
+   :meth:`~common.net.rx_filter.RxFilter.judge_bytes`) runs in the subscriber callback's
+   thread as the sample arrives while the loop sleeps (up to :data:`JUDGE_QUIET_NS`
+   before its wake-up; a later arrival is judged in the tick); the tick counts and
+   orders (~20 us less in the tick);
 4. :meth:`watch`: the link watchdog and safe mode (:mod:`common.control.safety`, the same
    :class:`~common.control.peer_input.PeerInput` the lock-step engine uses): no fresh
    accepted message for ``[safety] silence_ms`` -> safe mode within a tick, logged on
@@ -23,9 +28,10 @@ what :mod:`common.lockstep` does for both sides at once:
    common timeline, ``n = k - k_sample`` (both sides count ticks from the same t0 on
    synchronized clocks, so this is the measured delay quantized to ticks and immune to a
    late or catching-up loop; the wall-clock one-way delay of every message is logged);
-6. :meth:`actuate`: the side applies the torque, saturated by the scenario's ``[limits]``
-   (:mod:`common.control.limits`), and steps its arm; a tick on which a limit acted is
-   logged on ``/<role>/limits``;
+6. :meth:`actuate`: the side commands the torque, saturated by the scenario's
+   ``[limits]`` (:mod:`common.control.limits`), to its arm, and the arm's world advances
+   over the period (:meth:`finish_tick`); a tick on which a limit acted is logged on
+   ``/<role>/limits``;
 7. :meth:`log_tick`: the tick record, Foxglove poses, contact, ``/<role>/loop``; the
    newest values to the live view (``--live``: :meth:`~common.logs.live.LiveView.offer`
    only stores them, a thread publishes at 30 Hz);
@@ -33,10 +39,17 @@ what :mod:`common.lockstep` does for both sides at once:
    line on stdout (time, measured delay, position sync error against this side's own
    history, loop lateness), which ``teleop up`` reads.
 
-Subscriber callbacks only store; all work happens in the loop. If the loop falls more
-than a period behind, the missed ticks are run back to back, so the node's tick index
-always equals the wall-clock ticks since t0 (the catch-up ticks are counted and marked
-``missed`` in ``/<role>/loop``).
+The arm's physics step and steps 7-8 (:meth:`finish_tick`) run in the loop's wait for
+the next deadline, before its spin (:data:`FINISH_LEAD_NS`), not right after step 6: the
+same values in the same order, the arm stepped before the next tick senses it, but off
+the time just after the hand-off to Zenoh, when on two cores both loops' ticks hold both
+CPUs and the relay's transport thread waits for one (README, *Where the transport time
+goes*).
+
+Subscriber callbacks store, and judge what needs only the bytes (step 3); everything
+else happens in the loop. If the loop falls more than a period behind, the missed ticks
+are run back to back, so the node's tick index always equals the wall-clock ticks since
+t0 (the catch-up ticks are counted and marked ``missed`` in ``/<role>/loop``).
 """
 
 from __future__ import annotations
@@ -77,6 +90,19 @@ from common.realtime.rate_loop import (
 )
 from common.realtime.sketch import DurationSketch
 from common.world.side import Side, supervised_control
+
+#: How long before the spin the loop wakes for the rest of the last tick
+#: (:meth:`RealtimeRunner.finish_tick`, ~40 us, ~100 us at p99), so that it ends before
+#: the spin and the tick starts on time. Run right before the spin instead, it made the
+#: ticks late: loop p99 189-317 us in four runs of ``bench net``, 25-128 us in three
+#: runs with this lead.
+FINISH_LEAD_NS = 150_000
+#: How long before the loop's wake-up the subscriber callback stops judging arrivals
+#: (decoding takes it ~20-50 us on the development machine; what arrives later is judged
+#: in the tick, as before). Judging at any time, holding the interpreter lock when the
+#: loop wakes, doubled the loops' missed ticks in ``bench net`` (0.41 against 0.16 %,
+#: median of four interleaved runs each).
+JUDGE_QUIET_NS = 100_000
 
 
 class RealtimeRunner:
@@ -121,6 +147,8 @@ class RealtimeRunner:
         self.msg = StateMsg(kind=KIND[role], seq=0, k=0, t_ns=0)
         # when this tick's sample was handed to the transport (encode and put), CLOCK_REALTIME
         self.handoff_ns = 0
+        # the tick whose actuation and logs are still to run (finish_tick)
+        self.unfinished: tuple[Any, ...] | None = None
         self.status_every = int(round(1.0 / dt))
         self.win_late_max = 0.0
         self.win_sync = float("nan")
@@ -155,6 +183,8 @@ class RealtimeRunner:
                                bounds=sc.limits.wire_bounds(sc.control.lam),
                                max_peer_delay_steps=self.max_n,
                                scheme=self.scheme_name, scheme_fields=self.rx_fields)
+        # arrivals decoded and judged in the subscriber callback, while the loop sleeps
+        program.link.judge_arrivals(self.filter.judge_bytes)
         self.t0_ns = t0_ns
         self.period_ns = int(round(dt * 1e9))
         set_timer_slack(1)  # timed sleeps wake within ~40 us instead of ~90 us
@@ -167,7 +197,9 @@ class RealtimeRunner:
             # the subscriber callback's thread above the loop, within a budget
             program.link.queue.charge = PriorityBudget(program.opts.rt_priority).charge
         freeze_gc()
-        loop = RateLoop(period_ns=int(round(dt * 1e9)), spin_ns=int(program.opts.spin_us * 1e3),
+        spin_ns = int(program.opts.spin_us * 1e3)
+        loop = RateLoop(period_ns=int(round(dt * 1e9)), spin_ns=spin_ns,
+                        lead_ns=spin_ns + FINISH_LEAD_NS,
                         capacity=1)  # its own stats are not used
         # every tick's lateness, catch-up ticks included: what /<role>/loop logs and the
         # review reports (the RateLoop's own stats see only the ticks it returns), in a
@@ -180,16 +212,28 @@ class RealtimeRunner:
         stop = program.stop
         k = 0
         n_ticks = self.n_ticks
+        # the callback judges an arrival only while the loop sleeps: from the end of a
+        # tick to JUDGE_QUIET_NS before the wake-up for finish_tick (a longer callback
+        # then would hold the interpreter lock the loop needs)
+        queue, period_ns = program.link.queue, self.period_ns
+        quiet_ns = loop.lead_ns + JUDGE_QUIET_NS
+        finish = self.finish_tick
         while k < n_ticks and not stop.requested:
-            k_wall = min(loop.wait(), n_ticks - 1)
+            # the last tick's actuation and logs run in the wait, before the spin
+            k_wall = min(loop.wait(finish), n_ticks - 1)
+            queue.prepare_until_ns = 0
             while k <= k_wall:
+                finish()  # when the wait had no time for it (a late or catch-up tick)
                 self.step(k, catchup=k < k_wall, lateness_ns=time.monotonic_ns()
                           - loop.deadline_ns(k))
                 k += 1
+            queue.prepare_until_ns = t0_ns + k * period_ns - quiet_ns
+        finish()
         return self.summary(k)
 
     def step(self, k: int, catchup: bool, lateness_ns: int) -> TickRecord:
-        """One tick: the named steps in order."""
+        """One tick up to the controller's torque: the named steps in order. The rest,
+        :meth:`finish_tick`, runs before the next tick."""
         t_ns = time.time_ns()
         self.ticks.record(lateness_ns)  # type: ignore[union-attr]
         t = k * self.dt
@@ -199,10 +243,28 @@ class RealtimeRunner:
         self.watch(t, t_ns, k, q)
         rec = self.control(k, q, qd, tau_ext)
         self.actuate(rec, tau_ext, t, t_ns)
-        self.log_tick(rec, k, t, t_ns, q, lateness_ns / 1e3, catchup)
+        self.unfinished = (rec, k, t, t_ns, q, lateness_ns / 1e3, catchup)
+        return rec
+
+    def finish_tick(self) -> None:
+        """The rest of the last tick, if not done yet: the arm's world advances over the
+        period under the commanded torque (``side.advance``, PyBullet's step) and
+        :meth:`log_tick`. The loop runs it in its wait for the next deadline, before the
+        spin, instead of right after the tick's hand-off to Zenoh: on two cores both
+        loops' ticks then hold both CPUs, and the relay's transport thread, woken by the
+        hand-off, waits for one of them to finish (README, *Where the transport time
+        goes*). The torque is commanded in the tick; the arm's state sensed at the next
+        tick, every value and every log message are the same; a late or catch-up tick
+        runs it first."""
+        unfinished = self.unfinished
+        if unfinished is None:
+            return
+        self.unfinished = None
+        rec, k, t, t_ns, q, lateness_us, catchup = unfinished
+        self.side.advance()
+        self.log_tick(rec, k, t, t_ns, q, lateness_us, catchup)
         if (k + 1) % self.status_every == 0:
             self.report(k, t, t_ns)
-        return rec
 
     # -- the steps -------------------------------------------------------------------------
 
@@ -233,8 +295,8 @@ class RealtimeRunner:
         """Judge every arrival since the last tick; keep the newest accepted as the sample."""
         filt, write, ch_rx = self.filter, self.log.write, self.ch_rx
         assert filt is not None
-        for data, t_recv in self.link.drain():
-            m = filt.offer_bytes(data, t_recv)
+        for item, t_recv in self.link.drain():
+            m = filt.offer_judged(item, t_recv)
             if m is not None:
                 delay = filt.last_delay_ns * 1e-9
                 write(ch_rx, t_recv, {"t": t, "seq": m.seq, "k": m.k, "t_send_ns": m.t_ns,
@@ -303,8 +365,9 @@ class RealtimeRunner:
                                   self.sample, self.input.n_replica(k))
 
     def actuate(self, rec: TickRecord, tau_ext: list[float], t: float, t_ns: int) -> None:
-        """The side applies the controller's torque for one period, within its limits."""
-        applied = self.side.actuate(rec.tau_cmd, tau_ext)
+        """The side commands the controller's torque to its arm, within its limits (the
+        arm's world advances over the period in :meth:`finish_tick`)."""
+        applied = self.side.command(rec.tau_cmd, tau_ext)
         lim = self.side.limiter
         if lim.active:
             self.log.write(self.ch_limits, t_ns, {

@@ -16,7 +16,7 @@ same objects, so a run behaves alike in both modes.
 
 Both modes saturate the actuator here: :meth:`Side.actuate` passes the controller's torque
 through the scenario's :class:`~common.control.limits.ActuatorLimiter` (``[limits]``
-tau_max, qd_max) before the role's :meth:`Side.apply_torque` steps the arm.
+tau_max, qd_max) before the role's :meth:`Side.command_torque` commands it to the arm.
 """
 
 from __future__ import annotations
@@ -75,15 +75,29 @@ class Side(ABC):
     def actuate(self, tau_cmd: list[float], tau_ext: list[float]) -> list[float]:
         """Apply the controller's torque for one period, saturated by the actuator limits
         (torque and speed, at the speeds of the last :meth:`sense`); return what was
-        applied (``self.limiter.active`` says whether a limit acted)."""
-        tau = self.limiter.apply(tau_cmd, self._qd)
-        self.apply_torque(tau, tau_ext)
+        applied (``self.limiter.active`` says whether a limit acted). The same as
+        :meth:`command` then :meth:`advance`."""
+        tau = self.command(tau_cmd, tau_ext)
+        self.advance()
         return tau
 
+    def command(self, tau_cmd: list[float], tau_ext: list[float]) -> list[float]:
+        """The first half of :meth:`actuate`: the controller's torque, saturated by the
+        actuator limits, commanded to the arm; what was commanded. The real-time runner
+        commands in the tick and advances the arm's world just before the next one."""
+        tau = self.limiter.apply(tau_cmd, self._qd)
+        self.command_torque(tau, tau_ext)
+        return tau
+
+    def advance(self) -> None:
+        """The second half of :meth:`actuate`: the arm's world integrated over one period
+        under the commanded torques (the environment, on the slave, in the same step)."""
+        self.arm.advance()
+
     @abstractmethod
-    def apply_torque(self, tau: list[float], tau_ext: list[float]) -> None:
-        """Apply the (already limited) actuator torque for one period and step the arm's
-        world."""
+    def command_torque(self, tau: list[float], tau_ext: list[float]) -> None:
+        """Command the (already limited) actuator torque, with whatever else the role's
+        arm feels during the period, for the next :meth:`advance`."""
 
     def contact_info(self) -> dict[str, float]:
         """Per-tick contact diagnostics for ``/slave/contact`` (flag, penetration, force...);

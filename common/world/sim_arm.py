@@ -60,10 +60,17 @@ class PyBulletArm:
 
     def step(self, tau: list[float]) -> None:
         """Apply joint torques ``tau`` for one period and integrate."""
-        client = self.client
+        self.command(tau)
+        self.advance()
+
+    def command(self, tau: list[float]) -> None:
+        """The joint torques ``tau`` that act during the next :meth:`advance`."""
         self._set_motors(self.body, self._joints, self._torque_mode, forces=tau,
-                         physicsClientId=client)
-        self._step(physicsClientId=client)
+                         physicsClientId=self.client)
+
+    def advance(self) -> None:
+        """Integrate the arm's world over one period under the commanded torques."""
+        self._step(physicsClientId=self.client)
 
     def mass_matrix(self, q: list[float]) -> list[list[float]]:
         """PyBullet's own joint-space inertia matrix at q."""
