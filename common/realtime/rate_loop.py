@@ -100,7 +100,8 @@ class RateLoop:
         self.period_ns = int(period_ns)
         self.spin_ns = max(0, int(spin_ns))
         #: how long before a deadline :meth:`wait` runs its ``before_spin`` work (at
-        #: least the spin: the work never eats into it)
+        #: least the spin; the real-time runner wakes 150 us before the spin, so that
+        #: the work ends before it)
         self.lead_ns = max(self.spin_ns, int(lead_ns))
         self.stats = LatenessStats(capacity)
         self.t0_ns = 0
