@@ -47,11 +47,12 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
 Numbers are reported, never asserted; the machine is shared and noisy, and the same
 configuration varies by a factor of two or more between runs. On the 2-vCPU development
 machine, quiet, with the defaults (SCHED_FIFO 50 for the loops, 51 for the subscriber
-callbacks within their budget, 100 us spin), three runs: loop p99 17-90 us, 0.0-0.37 % of
-ticks caught up late (the 0.37 %: one stall of both programs at once), transport p50
-394-403 us and p99 1.1-1.3 ms (1.20-1.21 / 2.39-2.62 times the floor), relay release
-error p99 115-118 us; without SCHED_FIFO (``--rt-priority 0``) an earlier round measured
-0.5-0.6 % of ticks late and p99 0.5-0.7 ms. See the README's benchmark section.
+callbacks within their budget, 100 us spin), seven runs: loop p99 20-153 us, 0.0-0.07 %
+of ticks caught up late (0.25-0.42 % in three runs with a stall of 23-55 ms of the whole
+machine), transport p50 360-430 us and p99 1.1-1.4 ms (1.10-1.29 / 2.39-3.10 times the
+floor), relay release error p99 115-133 us; without SCHED_FIFO (``--rt-priority 0``) an
+earlier round measured 0.5-0.6 % of ticks late and p99 0.5-0.7 ms. See the README's
+benchmark section.
 """
 
 from __future__ import annotations
