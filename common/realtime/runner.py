@@ -219,7 +219,7 @@ class RealtimeRunner:
         quiet_ns = loop.lead_ns + JUDGE_QUIET_NS
         finish = self.finish_tick
         while k < n_ticks and not stop.requested:
-            # the last tick's actuation and logs run in the wait, before the spin
+            # the last tick's physics step and logs run in the wait, before the spin
             k_wall = min(loop.wait(finish), n_ticks - 1)
             queue.prepare_until_ns = 0
             while k <= k_wall:
@@ -232,8 +232,8 @@ class RealtimeRunner:
         return self.summary(k)
 
     def step(self, k: int, catchup: bool, lateness_ns: int) -> TickRecord:
-        """One tick up to the controller's torque: the named steps in order. The rest,
-        :meth:`finish_tick`, runs before the next tick."""
+        """One tick up to the torque commanded to the arm: the named steps in order. The
+        rest, :meth:`finish_tick`, runs before the next tick."""
         t_ns = time.time_ns()
         self.ticks.record(lateness_ns)  # type: ignore[union-attr]
         t = k * self.dt
