@@ -94,7 +94,7 @@ from common.world.side import Side, supervised_control
 #: How long before the spin the loop wakes for the rest of the last tick
 #: (:meth:`RealtimeRunner.finish_tick`, ~40 us, ~100 us at p99), so that it ends before
 #: the spin and the tick starts on time. Run right before the spin instead, it made the
-#: ticks late: loop p99 189-317 us in four runs of ``bench net``, 25-128 us in three
+#: ticks late: loop p99 187-317 us in four runs of ``bench net``, 25-128 us in three
 #: runs with this lead.
 FINISH_LEAD_NS = 150_000
 #: How long before the loop's wake-up the subscriber callback stops judging arrivals
