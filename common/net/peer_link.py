@@ -37,8 +37,9 @@ class PeerLink:
     """Publisher of this role's samples and queue of the peer's arrivals (through the relay).
 
     ``put(payload)`` publishes; ``drain()`` returns every ``(payload, t_recv_ns)`` that
-    arrived since the last call, oldest first (the subscriber callback only stamps and
-    stores). ``close()`` undeclares both and closes the session; it is idempotent.
+    arrived since the last call, oldest first (the subscriber callback stamps and stores
+    them, and after :meth:`judge_arrivals` also judges them). ``close()`` undeclares both
+    and closes the session; it is idempotent.
     """
 
     def __init__(self, role: str, connect: str = DEFAULT_CONNECT, listen: str | None = None,

@@ -161,9 +161,9 @@ class SampleQueue:
     moves that thread above the loop this way). :attr:`prepare`, when set, turns each
     payload into what is queued in place of its bytes, in that thread too (the runner
     decodes and judges arrivals there, when they arrive, instead of in its tick), for an
-    arrival stamped before :attr:`prepare_until_ns` (CLOCK_REALTIME; the runner moves it
-    to before its next wake-up after every tick, and to 0 while it ticks); if it raises,
-    or later, the bytes are queued as they are.
+    arrival stamped before :attr:`prepare_until_ns` (CLOCK_REALTIME; after every tick the
+    runner sets it to ``JUDGE_QUIET_NS`` before its next wake-up, and to 0 while it
+    ticks); a later arrival, or one for which it raises, is queued as its bytes.
     """
 
     __slots__ = ("_q", "charge", "count", "drained", "max_bytes", "oversized", "prepare",
