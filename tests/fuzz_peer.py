@@ -38,12 +38,15 @@ class Attacker:
 
     def __init__(self, endpoint: str, lowlatency: bool = True, auth_dir: str | None = None,
                  role: str | None = None) -> None:
-        cfg = make_config(listen=[], connect=[endpoint], lowlatency=lowlatency)
-        if auth_dir:
-            from common.net.auth import apply_auth
+        def config() -> zenoh.Config:
+            cfg = make_config(listen=[], connect=[endpoint], lowlatency=lowlatency)
+            if auth_dir:
+                from common.net.auth import apply_auth
 
-            apply_auth(cfg, auth_dir, role or "slave")
-        self.session = open_session(cfg)
+                apply_auth(cfg, auth_dir, role or "slave")
+            return cfg
+
+        self.session = open_session(config())
         self.t0_ns: int | None = None
         self.samples = 0
         self.frozen = False  # the timeline is fixed once learnt (our own forgeries come back)
@@ -54,6 +57,13 @@ class Attacker:
         # BLOCK: the attacker's own Zenoh must not drop its small messages behind the big
         # ones (the test counts what reaches the receivers)
         self.pubs = {d: self.session.declare_publisher(
+            k, congestion_control=zenoh.CongestionControl.BLOCK) for d, k in KINDS.items()}
+        # the fuzz's 1 MB messages go over a link of their own: on a low-latency link the
+        # first one exceeds the batch size the relay negotiated, and the relay closes the
+        # link ("Batch len is invalid"); on the shared link the rest of the fuzz was then
+        # lost until Zenoh reconnected, which on a loaded machine took the whole fuzz (4 s)
+        self.big_session = open_session(config())
+        self.big_pubs = {d: self.big_session.declare_publisher(
             k, congestion_control=zenoh.CongestionControl.BLOCK) for d, k in KINDS.items()}
         self.sent: Counter[str] = Counter()
         self.sent_log: list[tuple[str, int]] = []  # (category, send time ns) per message
@@ -154,7 +164,7 @@ class Attacker:
         for i in range(n):
             cat = CATEGORIES[i % len(CATEGORIES)]
             d = "m2s" if (i // len(CATEGORIES)) % 2 == 0 else "s2m"
-            self.pubs[d].put(self.message(cat, d, rng))
+            (self.big_pubs if cat == "huge" else self.pubs)[d].put(self.message(cat, d, rng))
             self.sent[cat] += 1
             self.sent_log.append((cat, time.time_ns()))
             t_next += period
@@ -192,6 +202,7 @@ class Attacker:
         return {"huge_seq": 1, "torque_1000": 50}
 
     def close(self) -> None:
+        close_session(self.big_session, *self.big_pubs.values())
         close_session(self.session, *self.subs, *self.pubs.values())
 
 
