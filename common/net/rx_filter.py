@@ -160,7 +160,7 @@ class RxFilter:
             msg = decode(data, self.expected_kind, self.scheme, self.scheme_fields)
         except WireError as e:
             return Undecodable(e.reason)
-        return Decoded(msg, bool(self.bounds) and self._implausible(msg))
+        return Decoded(msg, self._implausible(msg))
 
     def offer_judged(self, item: Decoded | Undecodable | bytes,
                      t_recv_ns: int) -> StateMsg | None:
@@ -189,6 +189,10 @@ class RxFilter:
         return False
 
     def _implausible(self, msg: StateMsg) -> bool:
+        """Whether a field of ``msg`` is out of the scenario's ``[limits]`` bounds (or its
+        announced delay beyond the history); never without bounds."""
+        if not self.bounds:
+            return False
         for name, bound in self.bounds:
             for x, b in zip(getattr(msg, name), bound, strict=False):
                 if x > b or x < -b:
@@ -221,7 +225,7 @@ class RxFilter:
             if ahead * self.dt_ns > self.early_ns or -ahead > self.seq_window:
                 return self._reject("seq_window")
         if implausible is None:
-            implausible = bool(self.bounds) and self._implausible(msg)
+            implausible = self._implausible(msg)
         if implausible:
             return self._reject("implausible")
         newest = self.newest
