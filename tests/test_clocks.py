@@ -305,6 +305,9 @@ class _Query:
         sample = type("Sample", (), {"payload": _Payload(data)})()
         self._on_reply(type("Reply", (), {"ok": sample})())
 
+    def drop(self) -> None:
+        self.dropped = True
+
 
 class _Session:
     """Queries answered at once by the queryable declared on the key (both services
@@ -318,12 +321,15 @@ class _Session:
         self.queryables[key] = callback
         return type("Q", (), {"undeclare": lambda self: None})()
 
-    def get(self, key: str, on_reply, payload: bytes, timeout: float) -> None:
+    def get(self, key: str, payload: bytes, timeout: float) -> list:
+        replies: list = []
+
         def reply(r) -> None:
             if self.tamper is not None:
                 r.ok.payload = _Payload(self.tamper(r.ok.payload.to_bytes()))
-            on_reply(r)
+            replies.append(r)
         self.queryables[key](_Query(payload, reply))
+        return replies
 
 
 def _services(step_ms: float = 0.0):

@@ -25,6 +25,8 @@ chrony do in their ways, and rejects
   jump, and the filter resets to them (``reset``; :attr:`resets` counts them).
 
 :meth:`reset` also serves a side that saw its own clock step (:class:`StepWatch`).
+:class:`SyncSchedule` says when the next exchange is due and how many probes it takes
+(both engines: :mod:`common.world.lockstep_clock`, :mod:`common.realtime.clock_service`).
 """
 
 from __future__ import annotations
@@ -230,3 +232,56 @@ class StepWatch:
             return 0
         self.steps += 1
         return d - last
+
+
+class SyncSchedule:
+    """When a client's next exchange is due, in both engines (one policy).
+
+    * start-up: ``startup`` accepted exchanges ``burst_ns`` apart (the programs wait for
+      a trusted estimate before their handshake);
+    * while the estimate is untrusted (after a reset, or a deviation to confirm):
+      ``burst_ns``;
+    * with the synchronization off (``sync_on`` False): none after the start-up
+      (None: only a step wakes the client);
+    * until a rate is fitted: at most ``unfitted_ns`` apart (the window must span
+      :attr:`SkewFilter.min_span_ns` before it has a rate);
+    * then every ``interval_ns``; an exchange the filter refused is retried after
+      ``burst_ns`` (the next one decides whether it was an outlier or a jump).
+
+    ``probes``: how many requests one regular exchange sends, ``probe_gap_ns`` apart,
+    of which only the one with the smallest round trip reaches the filter (NTP's clock
+    filter, RFC 5905 section 10): a request or reply that waited for a CPU or a busy
+    interpreter on either host has a longer round trip *and* an offset off by up to half
+    the wait, so the quickest of a few is the cleanest. The lock-step engine's modelled
+    path has no such waits and uses one probe.
+    """
+
+    def __init__(self, interval_ns: int, sync_on: bool = True, startup: int = 4,
+                 burst_ns: int = 10_000_000, unfitted_ns: int = 200_000_000,
+                 probes: int = 1, probe_gap_ns: int = 3_300_000) -> None:
+        self.interval_ns = int(interval_ns)
+        self.sync_on = sync_on
+        self.startup = int(startup)
+        self.burst_ns = int(burst_ns)
+        self.unfitted_ns = int(unfitted_ns)
+        self.probes = max(1, int(probes))
+        self.probe_gap_ns = int(probe_gap_ns)
+
+    def due_in_ns(self, filt: SkewFilter, done: int, verdict: str | None = "ok") -> int | None:
+        """The wait (ns) before the next exchange, after ``done`` exchanges (start-up
+        ones counted) the last of which got ``verdict`` (None: no reply); None: no
+        further exchange unless a clock step asks for one."""
+        if verdict is None or done < self.startup or not filt.trusted:
+            return self.burst_ns
+        if not self.sync_on:
+            return None  # the start-up estimate only
+        if verdict not in ("ok", "reset"):
+            return self.burst_ns
+        if not filt.rate_fitted:
+            return min(self.interval_ns, self.unfitted_ns)
+        return self.interval_ns
+
+    def probes_for(self, filt: SkewFilter, done: int) -> int:
+        """How many probes the next exchange sends: one while starting up or untrusted
+        (each one counts), :attr:`probes` otherwise."""
+        return self.probes if done >= self.startup and filt.trusted else 1

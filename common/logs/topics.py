@@ -163,7 +163,13 @@ CLOCK_SCHEMA = {
                               "delay (ns)"},
                    "rec_t": _NUMBERS, "offset_true_ns": _NUMBERS,
                    "offset_est_ns": _NUMBERS, "rate_est_ppm": _NUMBERS,
-                   "rate_true_ppm": _NUMBERS, "trusted": _NUMBERS},
+                   "rate_true_ppm": _NUMBERS, "trusted": _NUMBERS,
+                   "ex_t": {**_NUMBERS, "description": "true time (s) of each sync exchange"},
+                   "ex_rtt_ns": {**_NUMBERS, "description": "its round trip (ns)"},
+                   "ex_err_ns": {**_NUMBERS, "description": "its offset minus the true one "
+                                 "(ns; emulated clocks)"},
+                   "ex_verdict": {**_NUMBERS, "description": "the filter's verdict (index "
+                                  "into common.control.clock_filter.VERDICTS)"}},
     "required": ["t", "mode", "sync", "rx", "err_t", "err_ns"]}
 
 #: the rare per-side topics, by name (``/<role>/<name>``)

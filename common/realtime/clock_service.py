@@ -28,27 +28,39 @@ import threading
 import time
 from typing import Any
 
-from common.control.clock_filter import SkewFilter, StepWatch
+from common.control.clock_filter import VERDICTS, SkewFilter, StepWatch, SyncSchedule
 from common.net.clock_sync import ReplyChecker, decode_request, encode_reply
+from common.realtime.rate_loop import PriorityBudget, demote_calling_thread
 from common.world.clocks import EmulatedClock, make_clocks
 
 PEER = {"master": "slave", "slave": "master"}
 KEY = "teleop/clock/sync/{role}"
 BURST_INTERVAL_S = 0.01
 UNFITTED_INTERVAL_S = 0.2
+#: requests per regular exchange, the quickest of which reaches the filter (SyncSchedule)
+PROBES = 4
 #: One in this many ticks the estimate's error (against the emulated truth) is recorded.
 RECORD_EVERY = 100
 #: the largest clock step announcement accepted: a tick within a day at 1 kHz, a step of
 #: at most an hour (a larger one is no emulated clock's: counted and ignored)
 MAX_STEP_TICK = 86_400_000
 MAX_STEP_NS = 3_600 * 10**9
+#: the exchange's threads above the loops for at most this many messages a second (the
+#: schedule needs at most 100: the bursts 10 ms apart), this many in a row
+SYNC_BUDGET_HZ = 200.0
+SYNC_BUDGET_BURST = 20.0
+
+
+def _rtt(stamps: tuple[int, int, int, int]) -> int:
+    t1, t2, t3, t4 = stamps
+    return (t4 - t1) - (t3 - t2)
 
 
 class ClockService:
     """One side's clock and synchronization (module doc)."""
 
     def __init__(self, role: str, scenario: Any, signer: Any = None,
-                 origin_ns: int | None = None) -> None:
+                 origin_ns: int | None = None, rt_priority: int = 0) -> None:
         setup = scenario.clock
         self.role = role
         self.setup = setup
@@ -64,6 +76,10 @@ class ClockService:
         self.sync_on = setup.sync_on(forced=True)
         self.interval_s = setup.sync.interval_ms * 1e-3
         self.filter = SkewFilter(window=setup.sync.window, fit_rate=self.sync_on)
+        self.schedule = SyncSchedule(int(round(self.interval_s * 1e9)), self.sync_on,
+                                     burst_ns=int(BURST_INTERVAL_S * 1e9),
+                                     unfitted_ns=int(UNFITTED_INTERVAL_S * 1e9),
+                                     probes=PROBES)
         self.checker = ReplyChecker(signer)
         self.signer = signer
         self.watch = StepWatch()
@@ -85,6 +101,14 @@ class ClockService:
         self._thread: threading.Thread | None = None
         self._queryable: Any = None
         self._session: Any = None
+        # with the loops under SCHED_FIFO, the exchange's threads run one above them
+        # (bounded: a flood of queries or forged replies falls back to the loops' level)
+        self._server_budget = PriorityBudget(rt_priority, rate_hz=SYNC_BUDGET_HZ,
+                                             burst=SYNC_BUDGET_BURST) if rt_priority else None
+        self._client_budget = PriorityBudget(rt_priority, rate_hz=SYNC_BUDGET_HZ,
+                                             burst=SYNC_BUDGET_BURST) if rt_priority else None
+        self.ex: dict[str, list[float]] = {k: [] for k in (
+            "ex_t", "ex_rtt_ns", "ex_err_ns", "ex_verdict")}
         self.err_t: list[float] = []
         self.err_ns: list[int] = []
         self.rec: dict[str, list[float]] = {k: [] for k in (
@@ -192,18 +216,28 @@ class ClockService:
         return step
 
     def _on_query(self, query: Any) -> None:
+        budget = self._server_budget
+        if budget is not None:  # this callback's thread above the loops, within a budget
+            budget.charge(time.monotonic_ns())
         t2 = self.now()
-        payload = query.payload
-        req = decode_request(payload.to_bytes(), self.signer) if payload is not None else None
-        if req is None:
-            self.bad_requests += 1
-            return
-        if req[3] > self.peer_epoch:  # a newer step only: an old epoch is a replay or late
-            self._peer_stepped(req[3], req[4], req[5])
-        t3 = self.now()
-        query.reply(KEY.format(role=self.role),
-                    encode_reply(req, t2, t3, self.epoch, self.step_k, self.step_ns,
-                                 self.signer))
+        try:
+            payload = query.payload
+            req = decode_request(payload.to_bytes(), self.signer) if payload is not None \
+                else None
+            if req is None:
+                self.bad_requests += 1
+                return
+            if req[3] > self.peer_epoch:  # a newer step only: an old epoch is a replay or late
+                self._peer_stepped(req[3], req[4], req[5])
+            t3 = self.now()
+            query.reply(KEY.format(role=self.role),
+                        encode_reply(req, t2, t3, self.epoch, self.step_k, self.step_ns,
+                                     self.signer))
+        finally:
+            # finalized now, not when the garbage collector gets to it: the querier's
+            # exchange ends with the reply instead of waiting for its timeout
+            with contextlib.suppress(Exception):
+                query.drop()
 
     def _peer_stepped(self, epoch: int, step_k: int, step_ns: int) -> None:
         """The peer announced its clock's step number ``epoch`` (at its tick ``step_k``, by
@@ -224,51 +258,90 @@ class ClockService:
             self._publish()
         self._wake.set()
 
-    def exchange(self, timeout_s: float = 1.0) -> str | None:
-        """One exchange with the peer's server; the filter's verdict (None: no reply in
-        ``timeout_s``; a later genuine reply still reaches the filter)."""
-        done = threading.Event()
-        verdicts: list[str] = []
+    def exchange(self, timeout_s: float = 1.0, probes: int = 1) -> str | None:
+        """One exchange with the peer's server: ``probes`` requests
+        (:attr:`SyncSchedule.probe_gap_ns <common.control.clock_filter.SyncSchedule>`
+        apart), the one with the smallest round trip to the filter; its verdict (None: no
+        genuine reply)."""
+        best: tuple[int, int, int, int] | None = None
+        gap_s = self.schedule.probe_gap_ns * 1e-9
+        epochs = (self.epoch, self.peer_epoch)
+        for i in range(max(1, probes)):
+            if i:
+                time.sleep(gap_s)
+            got = self._probe(timeout_s)
+            if (self.epoch, self.peer_epoch) != epochs:  # a step: the earlier probes are
+                epochs, best = (self.epoch, self.peer_epoch), None  # of the old clock
+            if got is not None and (best is None or _rtt(got) < _rtt(best)):
+                best = got
+        if best is None:
+            return None
+        with self._lock:
+            verdict = self.filter.add(*best)
+            self._publish()
+        self._log_exchange(*best, verdict)
+        return verdict
 
-        def on_reply(reply: Any) -> None:
-            t4 = self.now()
-            sample = reply.ok
-            if sample is None:
-                return
-            r = self.checker.check(sample.payload.to_bytes())
-            if r is None:
-                return
-            t1, t2, t3, peer_epoch, peer_k, peer_ns = r
-            if peer_epoch > self.peer_epoch:
-                self._peer_stepped(peer_epoch, peer_k, peer_ns)
-            with self._lock:
-                verdicts.append(self.filter.add(t1, t2, t3, t4))
-                self._publish()
-            done.set()
-
+    def _probe(self, timeout_s: float) -> tuple[int, int, int, int] | None:
+        """One request and its genuine reply's four stamps (None: none). The replies are
+        read in this thread, which blocks (without the interpreter lock) until the reply
+        or the query's end: at once when no server is reachable yet (a peer still
+        starting), ``timeout_s`` at most. With ``rt_priority`` the thread runs one above
+        the loops from t1 to t4 (as the subscriber callback's does,
+        :func:`~common.realtime.rate_loop.io_priority`), so that neither stamp waits for a
+        loop's tick, and under the normal scheduler otherwise."""
+        budget = self._client_budget
+        if budget is not None:
+            budget.charge(time.monotonic_ns())
         with self._lock:
             epoch, step_k, step_ns = self.epoch, self.step_k, self.step_ns
             t1 = self.now()
             req = self.checker.request(t1, epoch, step_k, step_ns)
-        self._session.get(KEY.format(role=PEER[self.role]), on_reply, payload=req,
-                          timeout=timeout_s)
-        return verdicts[0] if done.wait(timeout_s) else None
+        got: tuple[int, int, int, int, int, int] | None = None
+        t4 = 0
+        for reply in self._session.get(KEY.format(role=PEER[self.role]), payload=req,
+                                       timeout=timeout_s):
+            t4 = self.now()
+            sample = reply.ok
+            if sample is None:
+                continue
+            got = self.checker.check(sample.payload.to_bytes())
+            if got is not None:
+                break  # the one genuine reply to this request (any other is a replay)
+            if budget is not None:  # a flood of forged replies: within the budget only
+                budget.charge(time.monotonic_ns())
+        if budget is not None:
+            demote_calling_thread()
+            budget.high = False
+        if got is None:
+            return None
+        t1, t2, t3, peer_epoch, peer_k, peer_ns = got
+        if peer_epoch > self.peer_epoch:
+            self._peer_stepped(peer_epoch, peer_k, peer_ns)
+        return t1, t2, t3, t4
+
+    def _log_exchange(self, t1: int, t2: int, t3: int, t4: int, verdict: str) -> None:
+        """Every exchange's round trip and verdict; with emulated clocks also its offset
+        against the truth at its midpoint (the review's view of the stamps' quality)."""
+        ex = self.ex
+        tm = t1 + (t4 - t1) // 2
+        own, peer = self.own, self.peer
+        true_tm = self.true_of_local(tm)
+        ex["ex_t"].append((true_tm - self.zero_ns) * 1e-9)
+        ex["ex_rtt_ns"].append(float((t4 - t1) - (t3 - t2)))
+        if own is not None and peer is not None:
+            theta = ((t2 - t1) + (t3 - t4)) / 2.0
+            ex["ex_err_ns"].append(theta - (peer.wall_ns(true_tm) - own.wall_ns(true_tm)))
+        ex["ex_verdict"].append(float(VERDICTS.index(verdict)))
 
     def _client(self) -> None:
-        startup = 0
+        done = 0  # exchanges with a genuine reply
+        schedule = self.schedule
         while not self._stop.is_set():
-            verdict = self.exchange()
-            f = self.filter
-            if verdict is None or startup < 4 or not f.trusted:
-                startup += verdict is not None
-                wait = BURST_INTERVAL_S
-            elif not self.sync_on:
-                wait = 3600.0  # the start-up estimate only (or after a step)
-            elif not f.rate_fitted:
-                wait = min(self.interval_s, UNFITTED_INTERVAL_S)
-            else:
-                wait = self.interval_s
-            self._wake.wait(wait)
+            verdict = self.exchange(probes=schedule.probes_for(self.filter, done))
+            wait_ns = schedule.due_in_ns(self.filter, done, verdict)
+            done += verdict is not None
+            self._wake.wait(3600.0 if wait_ns is None else wait_ns * 1e-9)
             self._wake.clear()
 
     def wait_ready(self, timeout_s: float, stop: Any = None) -> bool:
@@ -302,4 +375,4 @@ class ClockService:
                 "dropped_pre_step": self.dropped_pre_step,
                 "negative_delay": self.negative_delay, "untrusted_ticks": self.untrusted_ticks,
                 "err_t": self.err_t, "err_ns": self.err_ns,
-                **self.rec}
+                **self.rec, **self.ex}

@@ -240,7 +240,8 @@ class SideProgram:
         self._sync_session = open_session(cfg)
         origin = os.environ.get(CLOCK_ORIGIN_ENV)
         clocks = self.clocks = ClockService(role, self.scenario, signer,
-                                            int(origin) if origin else None)
+                                            int(origin) if origin else None,
+                                            rt_priority=o.rt_priority)
         clocks.start(self._sync_session)
         self.now_ns = clocks.now
         say(role, f"clock sync on {o.sync_endpoint} (every {clocks.interval_s * 1e3:g} ms"

@@ -269,6 +269,18 @@ class PriorityBudget:
                 self.high = False
 
 
+def demote_calling_thread() -> bool:
+    """Put the calling thread back under the normal scheduler (undo
+    :func:`promote_calling_thread`); False where not permitted. Never raises."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        return False
+    return True
+
+
 def reset_scheduler() -> None:
     """Return this process to SCHED_OTHER (undo :func:`try_realtime`)."""
     if hasattr(os, "sched_setscheduler"):

@@ -31,7 +31,7 @@ from __future__ import annotations
 import random
 from typing import Any
 
-from common.control.clock_filter import SkewFilter, StepWatch
+from common.control.clock_filter import SkewFilter, StepWatch, SyncSchedule
 from common.world.clocks import ROLES, ClockSetup, make_clocks
 
 PEER = {"master": "slave", "slave": "master"}
@@ -59,11 +59,16 @@ class ClockedPair:
         self.asym_ns = int(round(s.path_asymmetry_ms * 1e6))
         self.jitter_ns = s.path_jitter_ms * 1e6
         self._rng = random.Random(seed * 7919 + 17)
+        # the same policy as the real-time service's; one probe: the modelled path has no
+        # waits for a CPU to filter out
+        self.schedule = SyncSchedule(self.interval_ns, sync_on, startup=STARTUP_EXCHANGES,
+                                     burst_ns=BURST_INTERVAL_NS,
+                                     unfitted_ns=UNFITTED_INTERVAL_NS, probes=1)
         # each role's estimate of the peer's clock minus its own (sync off: an offset only)
         self.filters = {r: SkewFilter(window=s.window, fit_rate=sync_on) for r in ROLES}
         self.watch = {r: StepWatch() for r in ROLES}
         self._next = dict.fromkeys(ROLES, 0)  # true time of each role's next exchange
-        self._startup = dict.fromkeys(ROLES, 0)  # start-up exchanges run so far
+        self._startup = dict.fromkeys(ROLES, 0)  # exchanges run so far
         self._inflight: dict[str, list[tuple[int, tuple[int, int, int, int]]]] = \
             {r: [] for r in ROLES}
         self.drop_below_k = dict.fromkeys(ROLES, -1)  # the peer's tick of its clock step
@@ -125,19 +130,12 @@ class ClockedPair:
         t4_true = t3_true + d_back
         stamps = (cc.wall_ns(t), cs.wall_ns(t2_true), cs.wall_ns(t3_true), cc.wall_ns(t4_true))
         self._inflight[role].append((t4_true, stamps))
-        filt = self.filters[role]
-        if self._startup[role] < STARTUP_EXCHANGES:
-            self._startup[role] += 1
-            self._next[role] = t + BURST_INTERVAL_NS
-        elif not self.sync_on and filt.n:
-            self._next[role] = 1 << 62  # the start-up estimate only
-        elif not filt.trusted:
-            self._next[role] = t + BURST_INTERVAL_NS
-        elif self.sync_on and not filt.rate_fitted:
-            self._next[role] = t + min(self.interval_ns, UNFITTED_INTERVAL_NS)
-        else:
-            # every interval of the client's own clock (its rate error is < 1e-3)
-            self._next[role] = t + self.interval_ns
+        done = self._startup[role]
+        self._startup[role] = done + 1
+        # every interval of the client's own clock (its rate error is < 1e-3); sync off:
+        # the start-up estimate only
+        wait = self.schedule.due_in_ns(self.filters[role], done)
+        self._next[role] = 1 << 62 if wait is None else t + wait
 
     def _record(self, t: int) -> None:
         for role in ROLES:
