@@ -85,19 +85,46 @@ def test_high_round_trip_rejected_without_moving_the_estimate() -> None:
 
 
 def test_a_round_trip_that_stays_high_becomes_the_new_normal() -> None:
-    """The window's smallest round trip does not freeze the filter: after a whole window
-    of exchanges refused for a round trip 400 us longer (a loaded host, another route),
-    they are accepted, the old minimum ages out and the estimate follows the clock."""
+    """The window's smallest round trip does not freeze the filter: after
+    ``rtt_streak_limit`` exchanges in a row refused for a round trip 400 us longer (a
+    loaded host, another route), they are accepted, the old minimum ages out and the
+    estimate follows the clock (frozen, it would drift 40 us a second)."""
     offset, rate = 2 * MS, 40e-6
-    f = SkewFilter(window=8)
+    f = SkewFilter(window=8, rtt_streak_limit=4)
     for ex in exchanges(offset, rate, 20, fwd_ns=50 * US, back_ns=50 * US):
         assert f.add(*ex) == "ok"
     later = list(exchanges(offset, rate, 60, fwd_ns=250 * US, back_ns=250 * US))[20:]
     verdicts = [f.add(*ex) for ex in later]
-    assert verdicts[:7] == ["rtt"] * 7  # a transient is still refused
+    assert verdicts[:4] == ["rtt"] * 3 + ["ok"]  # a transient is still refused
     assert verdicts[-10:] == ["ok"] * 10 and f.min_rtt_ns >= 500 * US
     t = later[-1][0]
     assert abs(f.offset_at(t) - true_offset(offset, rate, t)) < 20 * US
+
+
+def test_a_rate_is_fitted_only_from_a_window_clean_enough() -> None:
+    """Exchanges 200 ms apart over 1.4 s whose offsets scatter by up to 2 ms (a loaded
+    machine: queueing on one side or the other, round trips all alike): a line through
+    them (an independent numpy fit) has a slope hundreds of ppm off, so the filter keeps
+    its rate (none yet: 0) and says it has none; the same exchanges without the scatter
+    give the rate (50 ppm) to a fraction of a ppm."""
+    offset, rate = 1 * MS, 50e-6
+    clean = list(exchanges(offset, rate, 8, interval_ns=200 * MS))
+    rng = random.Random(5)
+    noisy = []
+    for a, b, c, d in clean:  # one way or the other 0..4 ms longer, the round trip 4 ms
+        q = int(rng.random() * 4 * MS)
+        noisy.append((a, b + q, c + q, d + 4 * MS))
+    f = SkewFilter(rtt_margin_ns=10 * MS)
+    for ex in noisy:
+        f.add(*ex)
+    t = np.array([(a + d) / 2 - T0 for a, _, _, d in noisy], dtype=float)
+    theta = np.array([((b - a) + (c - d)) / 2 for a, b, c, d in noisy], dtype=float)
+    assert abs(np.polyfit(t, theta, 1)[0] * 1e6 - 50.0) > 100.0
+    assert not f.rate_fitted and f.rate_ppm == 0.0 and f.n == 8
+    g = SkewFilter()
+    for ex in clean:
+        g.add(*ex)
+    assert g.rate_fitted and abs(g.rate_ppm - 50.0) < 0.5
 
 
 def test_inconsistent_stamps_rejected() -> None:
@@ -116,11 +143,16 @@ def test_isolated_deviation_is_not_a_jump_and_a_jump_resets() -> None:
     assert f.add(t1, t2 + 5 * MS, t3 + 5 * MS, t4) == "deviation"
     assert not f.trusted  # not trusted until explained
     assert f.add(*exs[11]) == "ok" and f.trusted and f.resets == 0
+    # 0.7 ms off the line (beyond the 0.5 ms deviation bound, within hold_ns = one tick):
+    # refused and to be confirmed, but the line stays in use meanwhile
+    t1, t2, t3, t4 = exs[12]
+    assert f.add(t1, t2 + 700 * US, t3 + 700 * US, t4) == "deviation" and f.trusted
+    assert f.add(*exs[13]) == "ok" and f.resets == 0
     # the server's clock jumps by one second: two deviations, then a reset to the new line
-    verdicts = [f.add(a, b + S, c + S, d) for a, b, c, d in exs[12:16]]
+    verdicts = [f.add(a, b + S, c + S, d) for a, b, c, d in exs[14:18]]
     assert verdicts == ["deviation", "deviation", "reset", "ok"]
     assert f.resets == 1 and f.trusted
-    assert f.offset_at(exs[15][3]) == pytest.approx(1 * MS + S, abs=1 * US)
+    assert f.offset_at(exs[17][3]) == pytest.approx(1 * MS + S, abs=1 * US)
 
 
 def test_offset_only_mode_ignores_the_rate() -> None:
@@ -310,12 +342,17 @@ class _Query:
 
 
 class _Session:
-    """Queries answered at once by the queryable declared on the key (both services
-    share one of these, as both ends of the direct link)."""
+    """Queries answered by the queryable declared on the key (both services share one of
+    these, as both ends of the direct link), 0.1 ms each way of a scripted true time
+    (:attr:`true_ns`, what both services' clocks read): the stamps do not depend on how
+    the test's threads are scheduled (real ones made an exchange on a loaded machine
+    wait longer than the round-trip gate now and then: the verdict was ``rtt``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, true_ns: int = T0) -> None:
         self.queryables: dict[str, object] = {}
         self.tamper = None  # replaces a reply's bytes, to play an attacker
+        self.true_ns = [true_ns]
+        self.way_ns = 100 * US
 
     def declare_queryable(self, key: str, callback):
         self.queryables[key] = callback
@@ -328,7 +365,9 @@ class _Session:
             if self.tamper is not None:
                 r.ok.payload = _Payload(self.tamper(r.ok.payload.to_bytes()))
             replies.append(r)
+        self.true_ns[0] += self.way_ns
         self.queryables[key](_Query(payload, reply))
+        self.true_ns[0] += self.way_ns
         return replies
 
 
@@ -343,6 +382,7 @@ def _services(step_ms: float = 0.0):
     svc = {role: ClockService(role, sc, MessageSigner(b"k" * 32), origin_ns=0)
            for role in ("master", "slave")}
     for s in svc.values():
+        s.now = lambda s=s: s.local(session.true_ns[0])  # the scripted true time
         s._session = session
         s._queryable = session.declare_queryable(f"teleop/clock/sync/{s.role}",
                                                  s._on_query)
@@ -355,26 +395,25 @@ def _true_offset(svc, role: str, true_ns: int) -> int:
 
 
 def test_clock_service_estimates_the_emulated_offset() -> None:
-    import time
-
-    svc, _ = _services()
+    svc, session = _services()
     for _ in range(5):
         for s in svc.values():
             assert s.exchange() == "ok"
-    now = time.time_ns()
+            session.true_ns[0] += 10 * MS
+    now = session.true_ns[0]
     for role, s in svc.items():
         assert s.snapshot[3]  # trusted
         est = s.rx_offset_ns(s.local(now), 0)
-        # within the in-process round trip (well under a millisecond) of the truth
-        assert abs(est - _true_offset(svc, role, now)) < 1 * MS, role
+        # a symmetric path, no rate fitted yet (the window spans 80 ms, not 1 s): an
+        # offset only, off by the 120 ppm between the clocks times at most the 50 ms
+        # from the window's exchanges to now
+        assert abs(est - _true_offset(svc, role, now)) < 120e-6 * 50 * MS + 1 * US, role
     assert svc["slave"].rx_offset_ns(0, 0) is not None
 
 
 def test_clock_service_step_is_announced_and_forged_replies_change_nothing() -> None:
-    import time
-
     svc, session = _services(step_ms=1000.0)
-    t0 = time.time_ns()
+    t0 = session.true_ns[0]
     for s in svc.values():
         s.start_at(t0 - 2 * S)  # the step (1 s after the start) is already in the past
     for _ in range(4):
@@ -430,3 +469,54 @@ def test_a_wandering_rate_is_tracked(clock_runs) -> None:
         assert c["offset_err_max_s"] < 200e-6
     for d in ("m2s", "s2m"):
         assert m["delay_meas_err"][d]["max"] < 0.5e-3 and m["run"]["valid"]
+
+
+def test_sync_schedule_one_policy_for_both_engines() -> None:
+    """The schedule of docs/clocks.md: 10 ms apart while starting up, untrusted, refused
+    or unanswered; 200 ms until a rate is fitted; then the interval; with the sync off
+    nothing after the start-up; the quickest of 4 probes once trusted."""
+    from common.control.clock_filter import SyncSchedule
+
+    sched = SyncSchedule(interval_ns=1 * S, probes=4)
+    f = SkewFilter()
+    assert sched.due_in_ns(f, 0) == 10 * MS and sched.probes_for(f, 0) == 1
+    exs = list(exchanges(1 * MS, 50e-6, 20, interval_ns=100 * MS))
+    for ex in exs[:4]:
+        f.add(*ex)
+    assert f.trusted and not f.rate_fitted
+    assert sched.due_in_ns(f, 3) == 10 * MS  # the fourth start-up exchange
+    assert sched.due_in_ns(f, 4) == 200 * MS and sched.probes_for(f, 4) == 4
+    assert sched.due_in_ns(f, 4, None) == 10 * MS  # no reply: again soon
+    assert sched.due_in_ns(f, 4, "rtt") == 10 * MS  # refused: the next one decides
+    for ex in exs[4:]:
+        f.add(*ex)
+    assert f.rate_fitted and sched.due_in_ns(f, 20) == 1 * S
+    assert SyncSchedule(1 * S, sync_on=False).due_in_ns(f, 20) is None
+    f.reset()  # a step: untrusted, one probe at a time, 10 ms apart
+    assert sched.due_in_ns(f, 20) == 10 * MS and sched.probes_for(f, 20) == 1
+
+
+def test_clock_service_feeds_the_quickest_probe_and_ends_at_once_without_a_server() -> None:
+    """A regular exchange sends 4 probes; the one whose request waited least (0.1 ms
+    against 1-3 ms: a queue, a busy interpreter) is the one the filter gets, and its
+    offset is the true one exactly (a symmetric 0.1 ms path), where the others' are
+    off by half their wait. With no server reachable the exchange ends at once."""
+    svc, session = _services()
+    m, sl = svc["master"], svc["slave"]
+    true_ns = session.true_ns
+    waits = iter([3 * MS, 100 * US, 2 * MS, 1 * MS])
+    plain_get = session.get
+
+    def get(key: str, payload: bytes, timeout: float) -> list:
+        true_ns[0] += next(waits) - session.way_ns  # the request's way: its wait
+        return plain_get(key, payload, timeout)  # + 0.1 ms each way
+
+    session.get = get
+    assert m.exchange(probes=4) == "ok"
+    # 0.2 ms of true time on the master's clock, which runs 80 ppm fast
+    assert m.filter.last_rtt == pytest.approx(200 * US * (1 + 80e-6), abs=1)
+    # its offset against the emulated truth at its midpoint (the slowest probe's would be
+    # (3 - 0.1) / 2 ms off)
+    assert len(m.ex["ex_err_ns"]) == 1 and abs(m.ex["ex_err_ns"][0]) <= 2
+    session.get = lambda key, payload, timeout: []  # nobody serves the key yet
+    assert sl.exchange(timeout_s=5.0) is None and sl.filter.n == 0

@@ -17,12 +17,15 @@ chrony do in their ways, and rejects
 
 * ``inconsistent``: t4 < t1, t3 < t2, a negative round trip or one beyond ``max_rtt_ns``;
 * ``rtt``: a round trip longer than ``min_rtt + max(min_rtt, rtt_margin_ns)`` (the
-  smallest in the window): queueing on the path, whose asymmetry is unknown;
+  smallest in the window): queueing on the path, whose asymmetry is unknown (after
+  ``rtt_streak_limit`` in a row, the path's new normal: accepted, at a low weight);
 * ``deviation``: an offset farther from the line than ``max(deviation_ns, 6 sigma)``
-  (sigma: the window's robust spread). The estimate is not trusted from then on
-  (:attr:`trusted` False) until the next exchange agrees with the line again, or
-  ``jump_confirm`` exchanges in a row agree with *each other* away from it: a clock
-  jump, and the filter resets to them (``reset``; :attr:`resets` counts them).
+  (sigma: the window's robust spread). If it is farther than ``hold_ns`` (a tick), the
+  estimate is not trusted from then on (:attr:`trusted` False) until the next exchange
+  agrees with the line again, or ``jump_confirm`` exchanges in a row agree with *each
+  other* away from it: a clock jump, and the filter resets to them (``reset``;
+  :attr:`resets` counts them). A smaller deviation is settled the same way while the
+  line stays in use (a jump that small moves a measured delay by less than a tick).
 
 :meth:`reset` also serves a side that saw its own clock step (:class:`StepWatch`).
 :class:`SyncSchedule` says when the next exchange is due and how many probes it takes
@@ -31,6 +34,7 @@ chrony do in their ways, and rejects
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 VERDICTS = ("ok", "inconsistent", "rtt", "deviation", "reset")
@@ -38,6 +42,11 @@ VERDICTS = ("ok", "inconsistent", "rtt", "deviation", "reset")
 MAX_RATE = 2e-3
 #: How far a fitted rate may be off when judging the next exchange's deviation.
 RATE_SLACK = 20e-6
+#: A fitted rate is used once its standard error is below this (50 ppm: a horizon right
+#: to a tick for 20 s of extrapolation), else the last one is kept.
+MAX_RATE_UNCERTAINTY = 50e-6
+#: The least offset scatter the rate's standard error assumes (ns).
+RATE_NOISE_FLOOR_NS = 10_000
 #: The round-trip excess at which an exchange's weight in the fit halves (about).
 ROUND_TRIP_WEIGHT_NS = 20_000
 
@@ -48,7 +57,16 @@ class SkewFilter:
     def __init__(self, window: int = 16, rtt_margin_ns: int = 200_000,
                  deviation_ns: int = 500_000, jump_confirm: int = 3,
                  max_rtt_ns: int = 1_000_000_000, fit_rate: bool = True,
-                 min_span_ns: int = 1_000_000_000, min_trusted: int = 3) -> None:
+                 min_span_ns: int = 1_000_000_000, min_trusted: int = 3,
+                 hold_ns: int = 1_000_000, rtt_streak_limit: int = 4) -> None:
+        #: a pending deviation (an exchange off the line, to be confirmed as a jump or
+        #: not) larger than this makes the estimate untrusted until it is settled; a
+        #: smaller one leaves it in use (a jump that small moves a measured delay by
+        #: less than a tick, for the few exchanges that settle it)
+        self.hold_ns = int(hold_ns)
+        #: consecutive exchanges refused for their round trip after which the high
+        #: round trip is taken as the path's new normal (module doc)
+        self.rtt_streak_limit = max(1, int(rtt_streak_limit))
         #: exchanges needed (from the start or a reset) before the estimate is trusted: one
         #: exchange delayed by a loaded machine would otherwise be the whole estimate
         self.min_trusted = max(1, int(min_trusted))
@@ -64,6 +82,7 @@ class SkewFilter:
         self._samples: deque[tuple[int, float, int]] = deque(maxlen=self.window)
         self._pending: list[tuple[int, float, int]] = []
         self._rtt_streak = 0  # consecutive exchanges refused for their round trip
+        self._pending_dev = 0.0  # the largest deviation among the pending exchanges (ns)
         self.a = 0.0  # the line's offset at t_ref (ns)
         self.b = 0.0  # its slope: the rate of the server's clock against ours (1e-6 = 1 ppm)
         self.t_ref = 0
@@ -83,7 +102,10 @@ class SkewFilter:
     def trusted(self) -> bool:
         """Whether the estimate may convert time stamps: ``min_trusted`` exchanges, and no
         unexplained deviation pending."""
-        return len(self._samples) >= self.min_trusted and not self._pending
+        if len(self._samples) < self.min_trusted:
+            return False
+        pend = self._pending
+        return not pend or (self._pending_dev <= self.hold_ns)
 
     @property
     def rate_fitted(self) -> bool:
@@ -124,6 +146,7 @@ class SkewFilter:
         oscillators alone): untrusted until the next one."""
         self._samples.clear()
         self._pending.clear()
+        self._pending_dev = 0.0
         self._rtt_streak = 0
         self.a = self.sigma = 0.0
 
@@ -140,11 +163,12 @@ class SkewFilter:
         if samples:
             lo = self.min_rtt_ns
             if len(samples) >= 3 and rtt > lo + max(lo, self.rtt_margin_ns):
-                # a round trip that stays high for a whole window of exchanges is the
-                # path's new normal (a loaded host, another route): accepted from then
-                # on, so the old minimum ages out of the window instead of freezing it
+                # a round trip that stays high for rtt_streak_limit exchanges in a row is
+                # the path's new normal (a loaded host, another route): accepted from then
+                # on (at a low weight), so the old minimum ages out of the window instead
+                # of freezing the estimate while the clocks drift apart
                 self._rtt_streak += 1
-                if self._rtt_streak < self.window:
+                if self._rtt_streak < self.rtt_streak_limit:
                     return self._count("rtt")
             else:
                 self._rtt_streak = 0
@@ -152,20 +176,25 @@ class SkewFilter:
             # (up to MAX_RATE) until one is fitted, RATE_SLACK after
             slack = RATE_SLACK if self._rate_fitted else MAX_RATE
             tol = max(float(self.deviation_ns), 6.0 * self.sigma) + slack * abs(tm - self.t_ref)
-            if abs(theta - self.offset_at(tm)) > tol:
+            dev = abs(theta - self.offset_at(tm))
+            if dev > tol:
                 pend = self._pending
                 if pend and abs(theta - pend[0][1]) > tol + abs(self.b) * (tm - pend[0][0]):
                     pend.clear()  # not the same jump as the pending ones: start again
+                    self._pending_dev = 0.0
                 pend.append(sample)
+                self._pending_dev = max(self._pending_dev, dev)
                 if len(pend) < self.jump_confirm:
                     return self._count("deviation")
                 samples.clear()
                 samples.extend(pend)
                 pend.clear()
+                self._pending_dev = 0.0
                 self.resets += 1
                 self._fit()
                 return self._count("reset")
         self._pending.clear()
+        self._pending_dev = 0.0
         samples.append(sample)
         self._fit()
         return self._count("ok")
@@ -202,11 +231,29 @@ class SkewFilter:
             sxx = sum(w * (x - mx) ** 2 for w, x in zip(ws, xs, strict=True))
             b = sum(w * (x - mx) * (y - my) for w, x, y in zip(ws, xs, ys, strict=True)) / sxx \
                 if sxx else 0.0
-            self._rate_fitted = True
+            if self._rate_uncertainty(xs, ys, b, mx, my) <= MAX_RATE_UNCERTAINTY:
+                self._rate_fitted = True
+                b = max(-MAX_RATE, min(MAX_RATE, b))  # no two clocks in range differ more
+            else:
+                b = self.b  # too few, too close or too scattered: keep the last rate
         self.t_ref, self.b = t_ref, b
         self.a = sum(w * (y - b * x) for w, x, y in zip(ws, xs, ys, strict=True)) / sw
         res = sorted(abs(y - (self.a + b * x)) for x, y in zip(xs, ys, strict=True))
         self.sigma = 1.4826 * res[n // 2] if n > 2 else 0.0  # the median residual
+
+    @staticmethod
+    def _rate_uncertainty(xs: list[float], ys: list[float], b: float, mx: float,
+                          my: float) -> float:
+        """The standard error of a fitted slope ``b``: the residuals' robust spread (at
+        least RATE_NOISE_FLOOR_NS) over the root of the exchanges' spread in time. On a
+        loaded machine the offsets scatter by milliseconds, and a line through a second
+        of them has a slope wrong by thousands of ppm: kept out until the window is long
+        and clean enough."""
+        n = len(xs)
+        res = sorted(abs(y - my - b * (x - mx)) for x, y in zip(xs, ys, strict=True))
+        spread = max(1.4826 * res[n // 2], float(RATE_NOISE_FLOOR_NS))
+        sxx = sum((x - sum(xs) / n) ** 2 for x in xs)
+        return spread / math.sqrt(sxx) if sxx > 0 else math.inf
 
     def summary(self) -> dict[str, float | int]:
         """The estimate and the counters, for logs."""
