@@ -47,6 +47,11 @@ from common.net.zenoh_io import free_port
 from common.realtime.proc_cpu import CpuMeter
 
 ROLES = ("relay", "slave", "master")
+#: With clock sync the common start is this much later than ``--start-delay``: the
+#: programs' start-up exchanges (and, on a busy machine, their wait for the peer's
+#: server) come before their handshake; without it a loaded machine started the loops up
+#: to 1.5 s after t0, catching up every tick of it (docs/clocks.md)
+SYNC_STARTUP_S = 1.0
 
 
 #: Command-line words that mark a process as one of this testbed's real-time programs.
@@ -266,7 +271,7 @@ def run_up(o: UpOptions) -> dict[str, Any]:
 
         common += ["--auth", str(create_run_auth(out / AUTH_DIR_NAME))]
     relay_cmd = [sys.executable, "-m", "netem", *common, "--listen", endpoint, "--out",
-                 str(out), "--duration", f"{o.start_delay_s + duration + 30:g}"]
+                 str(out), "--duration", f"{o.start_delay_s + SYNC_STARTUP_S + duration + 30:g}"]
     node_common = [*common, "--predictor", o.predictor, "--connect", endpoint, "--out",
                    str(out), "--duration", f"{duration:g}"]
     if o.auth_key is not None:
@@ -284,8 +289,10 @@ def run_up(o: UpOptions) -> dict[str, Any]:
     node_common += ["--spin-us", str(o.spin_us)]
     if o.gui:
         node_common.append("--gui")
+    lead_s = o.start_delay_s
     if o.clock_sync or sc.clock.active:  # emulated clocks are synchronized on a direct link
         node_common += ["--clock-sync", "--sync-endpoint", f"tcp/127.0.0.1:{free_port()}"]
+        lead_s += SYNC_STARTUP_S  # the start-up exchanges come before the handshake
     env = tree_env()
     env.setdefault("PYTHONUNBUFFERED", "1")
     # both programs' emulated clocks count from the same true time (the review's truth)
@@ -323,7 +330,7 @@ def run_up(o: UpOptions) -> dict[str, Any]:
     t_start = time.monotonic()
     try:
         # the common start; the relay runs its delay profiles on the same clock
-        t0_ns = time.time_ns() + int(o.start_delay_s * 1e9)
+        t0_ns = time.time_ns() + int(lead_s * 1e9)
         relay = spawn("relay", [*relay_cmd, "--t0-ns", str(t0_ns)])
         if not relay.ready.wait(30.0) or relay.proc.poll() is not None:
             raise TeleopError("the relay did not start: " + " | ".join(relay.lines[-5:]))
@@ -341,7 +348,7 @@ def run_up(o: UpOptions) -> dict[str, Any]:
                              end_ns=t0_ns + int((duration - 0.2) * 1e9))
         if not o.quiet:
             print(f"teleop up: relay on {endpoint}; master and slave start in "
-                  f"{o.start_delay_s:g} s and run {duration:g} s -> {out}", file=sys.stderr)
+                  f"{lead_s:g} s and run {duration:g} s -> {out}", file=sys.stderr)
         tty = sys.stderr.isatty()
         deadline = t0_ns + int((duration + 30.0) * 1e9)
         next_line = time.monotonic()
@@ -479,7 +486,8 @@ def add_up_arguments(p: Any) -> None:
     p.add_argument("--duration", type=float, help="seconds (default: the scenario's)")
     p.add_argument("--out", help=f"run folder (default: {RT_OUT_PATTERN})")
     p.add_argument("--start-delay", type=float, default=4.0,
-                   help="seconds from launch to the common start t0")
+                   help="seconds from launch to the common start t0 (with clock sync "
+                        f"{SYNC_STARTUP_S:g} s more: its start-up exchanges come first)")
     p.add_argument("--lowlatency", action=argparse.BooleanOptionalAction, default=True,
                    help="Zenoh's lowlatency transport in all three programs (default on: "
                         "measured p99 one-way delay 0.5 s + 1.8..3.2 ms against 3.6..4.2 ms)")
