@@ -358,7 +358,8 @@ def test_up_with_clock_sync_measures_the_offset_over_the_authenticated_link(
     other's clock offset on the direct link before the run, and keeps doing so; both run
     on this host's clock, so the true offset is 0 and must lie within the estimate's
     uncertainty."""
-    out, _ = _up(tmp_path, "--duration", "2", "--clock-sync")
+    # 3 s + the 1 s that clock sync adds to the start (SYNC_STARTUP_S): the 4 s of before
+    out, _ = _up(tmp_path, "--duration", "2", "--start-delay", "3", "--clock-sync")
     assert (out / "auth" / "sync.dict").is_file()
     meta = {}
     for values in read_mcap(out / "master.mcap").metadata.values():
@@ -378,7 +379,8 @@ def test_up_with_emulated_clocks_measures_the_delay_right(tmp_path: Path) -> Non
     is right to well within a tick (p99 below 200 us on a quiet machine, docs/clocks.md);
     the bound here (2 ms) is one a correct program meets on a loaded one, and 100 times
     smaller than the error of an unsynchronized pair (250 ms)."""
-    out, _ = _up(tmp_path, "--duration", "3", "--set", "clock.master.offset_ms=250.0",
+    out, _ = _up(tmp_path, "--duration", "3", "--start-delay", "3",
+                 "--set", "clock.master.offset_ms=250.0",
                  "--set", "clock.master.drift_ppm=80.0", "--set", "clock.slave.drift_ppm=-40.0")
     m = json.loads((out / "metrics.json").read_text())
     for d in ("m2s", "s2m"):
