@@ -125,6 +125,19 @@ def test_a_rate_is_fitted_only_from_a_window_clean_enough() -> None:
     for ex in clean:
         g.add(*ex)
     assert g.rate_fitted and abs(g.rate_ppm - 50.0) < 0.5
+    # a loaded start (as measured in real time): four quick exchanges 10 ms apart, then
+    # slow ones (15 ms round trips, offsets 3 ms high) taken as the new normal after a
+    # streak: the one quick cluster and one slow exchange 2 s later would give a slope of
+    # 1500 ppm; not a rate until the window is long and clean enough
+    h = SkewFilter()
+    for ex in list(exchanges(offset, 0.0, 4, interval_ns=10 * MS, fwd_ns=500 * US,
+                             back_ns=500 * US)):
+        h.add(*ex)
+    for i in range(4):
+        a1, b1, c1, d1 = next(exchanges(offset, 0.0, 1, interval_ns=(i + 1) * 500 * MS,
+                                        fwd_ns=10_500 * US, back_ns=4_500 * US))
+        h.add(a1, b1, c1, d1)
+    assert h.n == 5 and not h.rate_fitted and h.rate_ppm == 0.0
 
 
 def test_inconsistent_stamps_rejected() -> None:

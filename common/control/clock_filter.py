@@ -45,8 +45,6 @@ RATE_SLACK = 20e-6
 #: A fitted rate is used once its standard error is below this (50 ppm: a horizon right
 #: to a tick for 20 s of extrapolation), else the last one is kept.
 MAX_RATE_UNCERTAINTY = 50e-6
-#: The least offset scatter the rate's standard error assumes (ns).
-RATE_NOISE_FLOOR_NS = 10_000
 #: The round-trip excess at which an exchange's weight in the fit halves (about).
 ROUND_TRIP_WEIGHT_NS = 20_000
 
@@ -231,7 +229,7 @@ class SkewFilter:
             sxx = sum(w * (x - mx) ** 2 for w, x in zip(ws, xs, strict=True))
             b = sum(w * (x - mx) * (y - my) for w, x, y in zip(ws, xs, ys, strict=True)) / sxx \
                 if sxx else 0.0
-            if self._rate_uncertainty(xs, ys, b, mx, my) <= MAX_RATE_UNCERTAINTY:
+            if self._rate_uncertainty(ws, xs, ys, b, mx, my) <= MAX_RATE_UNCERTAINTY:
                 self._rate_fitted = True
                 b = max(-MAX_RATE, min(MAX_RATE, b))  # no two clocks in range differ more
             else:
@@ -242,18 +240,21 @@ class SkewFilter:
         self.sigma = 1.4826 * res[n // 2] if n > 2 else 0.0  # the median residual
 
     @staticmethod
-    def _rate_uncertainty(xs: list[float], ys: list[float], b: float, mx: float,
-                          my: float) -> float:
-        """The standard error of a fitted slope ``b``: the residuals' robust spread (at
-        least RATE_NOISE_FLOOR_NS) over the root of the exchanges' spread in time. On a
-        loaded machine the offsets scatter by milliseconds, and a line through a second
-        of them has a slope wrong by thousands of ppm: kept out until the window is long
-        and clean enough."""
+    def _rate_uncertainty(ws: list[float], xs: list[float], ys: list[float], b: float,
+                          mx: float, my: float) -> float:
+        """The standard error of the weighted fit's slope ``b``: each exchange's offset
+        taken as uncertain by its weight's scale (``q + 20 us``, q its round trip above
+        the window's smallest), scaled up by the residuals when they scatter more than
+        that (reduced chi-square). On a loaded machine the quick exchanges are few and
+        close together and the others scatter by milliseconds: a slope through them was
+        thousands of ppm off, and is kept out until the window is long and clean enough."""
         n = len(xs)
-        res = sorted(abs(y - my - b * (x - mx)) for x, y in zip(xs, ys, strict=True))
-        spread = max(1.4826 * res[n // 2], float(RATE_NOISE_FLOOR_NS))
-        sxx = sum((x - sum(xs) / n) ** 2 for x in xs)
-        return spread / math.sqrt(sxx) if sxx > 0 else math.inf
+        sxx = sum(w * (x - mx) ** 2 for w, x in zip(ws, xs, strict=True))
+        if n < 3 or sxx <= 0.0:
+            return math.inf
+        chi2 = sum(w * (y - my - b * (x - mx)) ** 2
+                   for w, x, y in zip(ws, xs, ys, strict=True)) / (n - 2)
+        return math.sqrt(max(1.0, chi2) / sxx)
 
     def summary(self) -> dict[str, float | int]:
         """The estimate and the counters, for logs."""
