@@ -13,8 +13,12 @@ With a ``[clock]`` table or ``--clock-sync`` (:attr:`ClockSetup.active
   its estimate is untrusted, 200 ms until it has a rate), with the
   :mod:`common.net.clock_sync` request/reply (signed with ``--auth-key``; a forged,
   replayed or malformed reply is counted and dropped), into a
-  :class:`~common.control.clock_filter.SkewFilter`. The loop reads the estimate as one
-  tuple (:attr:`snapshot`) the exchange thread replaces: no lock on the hot path;
+  :class:`~common.control.clock_filter.SkewFilter`, on the schedule of
+  :class:`~common.control.clock_filter.SyncSchedule` (a regular exchange: the quickest of
+  :data:`PROBES` requests). The server's callback and the client's thread from t1 to t4
+  run one SCHED_FIFO priority above the loops, within a budget, so that the stamps do
+  not wait for a loop's tick. The loop reads the estimate as one tuple
+  (:attr:`snapshot`) the exchange thread replaces: no lock on the hot path;
 * **steps**: the loop looks at its own ``wall - mono`` every tick
   (:class:`~common.control.clock_filter.StepWatch`); a step resets the filter and is
   announced (epoch, tick, size) in the next exchange at once; a peer's announced step
