@@ -168,6 +168,25 @@ def test_isolated_deviation_is_not_a_jump_and_a_jump_resets() -> None:
     assert f.offset_at(exs[17][3]) == pytest.approx(1 * MS + S, abs=1 * US)
 
 
+def test_a_few_ms_shared_by_three_exchanges_is_not_a_jump() -> None:
+    """Three exchanges in a row 1.5 ms off the line (a loaded host's waits on one side
+    look like this; measured in real time: a reset to them put the estimate over a tick
+    off for 4 s): held while pending (over a tick), then they join the window at their
+    weights, no reset: the line is the least-squares line through all 13 (an independent
+    numpy fit; a reset would have moved it by the whole 1.5 ms)."""
+    f = SkewFilter(jump_confirm=3)
+    exs = list(exchanges(1 * MS, 0.0, 14))
+    for ex in exs[:10]:
+        f.add(*ex)
+    off = [f.add(a, b + 1500 * US, c + 1500 * US, d) for a, b, c, d in exs[10:13]]
+    assert off == ["deviation", "deviation", "ok"] and f.resets == 0 and f.trusted
+    t = np.array([(a + d) / 2 - T0 for a, _, _, d in exs[:13]], dtype=float)
+    theta = np.array([1 * MS] * 10 + [1 * MS + 1500 * US] * 3, dtype=float)
+    t_next = exs[13][0] - T0
+    assert f.offset_at(exs[13][0]) == pytest.approx(
+        float(np.polyval(np.polyfit(t, theta, 1), t_next)), abs=1 * US)
+
+
 def test_offset_only_mode_ignores_the_rate() -> None:
     f = SkewFilter(fit_rate=False)
     for ex in exchanges(0.0, 100e-6, 5):

@@ -23,9 +23,10 @@ chrony do in their ways, and rejects
   (sigma: the window's robust spread). If it is farther than ``hold_ns`` (a tick), the
   estimate is not trusted from then on (:attr:`trusted` False) until the next exchange
   agrees with the line again, or ``jump_confirm`` exchanges in a row agree with *each
-  other* away from it: a clock jump, and the filter resets to them (``reset``;
-  :attr:`resets` counts them). A smaller deviation is settled the same way while the
-  line stays in use (a jump that small moves a measured delay by less than a tick).
+  other* away from it: a clock jump of more than ``small_jump_ns`` (5 ms), and the filter
+  resets to them (``reset``; :attr:`resets` counts them); a smaller confirmed one joins
+  the window at its weights. A deviation under ``hold_ns`` is settled the same way while
+  the line stays in use (a jump that small moves a measured delay by less than a tick).
 
 :meth:`reset` also serves a side that saw its own clock step (:class:`StepWatch`).
 :class:`SyncSchedule` says when the next exchange is due and how many probes it takes
@@ -56,12 +57,17 @@ class SkewFilter:
                  deviation_ns: int = 500_000, jump_confirm: int = 3,
                  max_rtt_ns: int = 1_000_000_000, fit_rate: bool = True,
                  min_span_ns: int = 1_000_000_000, min_trusted: int = 3,
-                 hold_ns: int = 1_000_000, rtt_streak_limit: int = 4) -> None:
+                 hold_ns: int = 1_000_000, rtt_streak_limit: int = 4,
+                 small_jump_ns: int = 5_000_000) -> None:
         #: a pending deviation (an exchange off the line, to be confirmed as a jump or
         #: not) larger than this makes the estimate untrusted until it is settled; a
         #: smaller one leaves it in use (a jump that small moves a measured delay by
         #: less than a tick, for the few exchanges that settle it)
         self.hold_ns = int(hold_ns)
+        #: confirmed deviations up to this far off the line join the window instead of
+        #: resetting it (a jump needs more: a loaded host biased three exchanges in a row
+        #: by 1-2 ms, and a reset to them put the estimate off for seconds)
+        self.small_jump_ns = int(small_jump_ns)
         #: consecutive exchanges refused for their round trip after which the high
         #: round trip is taken as the path's new normal (module doc)
         self.rtt_streak_limit = max(1, int(rtt_streak_limit))
@@ -184,6 +190,16 @@ class SkewFilter:
                 self._pending_dev = max(self._pending_dev, dev)
                 if len(pend) < self.jump_confirm:
                     return self._count("deviation")
+                if self._pending_dev <= self.small_jump_ns:
+                    # a few ms that several exchanges in a row share is what a loaded
+                    # host's waits on one side look like far more often than a clock
+                    # jump: the exchanges join the window at their weights (the line
+                    # follows if the offset really moved) instead of replacing it
+                    samples.extend(pend)
+                    pend.clear()
+                    self._pending_dev = 0.0
+                    self._fit()
+                    return self._count("ok")
                 samples.clear()
                 samples.extend(pend)
                 pend.clear()
