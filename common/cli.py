@@ -22,6 +22,7 @@ from typing import Any
 
 from common.control.predictors import PREDICTORS
 from common.errors import HelpFormatter, TeleopError, apply_help_format
+from common.realtime import DEFAULT_SPIN_US
 from common.review.summary import add_all_argument
 from common.scenario import add_scenario_arguments, add_scheme_argument
 
@@ -366,8 +367,8 @@ def build_parser(local_only: bool = False) -> argparse.ArgumentParser:
     p.add_argument("--lowlatency", action=argparse.BooleanOptionalAction, default=True,
                    help="net: Zenoh's lowlatency transport in all three programs (default on, "
                         "as teleop up)")
-    p.add_argument("--spin-us", type=float, default=100.0,
-                   help="net: busy-wait before each deadline (default 100)")
+    p.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_US,
+                   help=f"net: busy-wait before each deadline (default {DEFAULT_SPIN_US:g})")
     p.add_argument("--live", action="store_true",
                    help="net: loop lateness without and with the live view (teleop up "
                         "--live, a client subscribed), --repeats pairs of runs")

@@ -20,7 +20,7 @@ since the relay started), and pushes one heap entry per copy at ``t_arrival_ns +
 A copy that is already due (a 0 ms delay) is published from the callback at once, as a
 bare republisher would; the others are published by the scheduler (the thread calling
 :meth:`Relay.run`, normally the main thread) at their time: it sleeps until ``spin_us``
-(default 100 us) before the release, then spins, without holding the lock. The delay is
+(``DEFAULT_SPIN_US``) before the release, then spins, without holding the lock. The delay is
 applied from the relay's arrival time, so a receiver measures transport latency plus
 the configured delay. Loss, duplication and reordering happen exactly as the model says;
 copies due at the same instant leave in the order they were decided, and a copy never
@@ -70,6 +70,7 @@ from typing import Any
 
 import msgpack
 
+from common.realtime import DEFAULT_SPIN_US  # one default for the three programs
 from common.realtime.rate_loop import PriorityBudget
 from common.realtime.sketch import DurationSketch
 from netem.loss import NoLossConfig, RandomLossConfig
@@ -79,7 +80,6 @@ from netem.profiles import ConstantConfig, TraceConfig
 DIRECTIONS = ("m2s", "s2m")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_PREFIX = "teleop"
-DEFAULT_SPIN_US = 100.0
 MAX_WAIT_S = 0.05
 #: Payloads longer than this are dropped on arrival, before any decoding (the wire
 #: messages are ~200 bytes; ``--max-bytes`` changes it).

@@ -277,3 +277,31 @@ def test_the_loop_floor_counts_a_stall_as_catch_up_ticks() -> None:
     assert 0.12 <= figures["missed_frac"] <= 0.25
     assert 190_000 <= figures["lateness_max_us"] <= 400_000
     assert figures["lateness_p50_us"] < 1000 < figures["lateness_p99_us"]
+
+
+def test_cpu_split_parts_add_up_to_the_loop_thread_and_the_process() -> None:
+    """The runner's per-tick CPU split: the tick's steps, the finish work (physics and
+    logs, run in the wait or, late, in the tick) and the rest of the wait (sleep calls
+    and spin) add up to the loop thread's CPU clock; the other threads are the process's
+    clock less the loop thread's. Figures of a made-up span of 1000 ticks, in ns."""
+    from common.realtime.runner import CpuSplit
+
+    cpu = CpuSplit()
+    # 1000 ticks: steps 80 us each; finish 60 us (physics 40, logs 20) each, 900 of them
+    # in the wait and 100 in the tick (a late tick); the wait 150 us each besides its
+    # finish work; the process's other threads 70 us a tick
+    cpu.tick_ns = 1000 * 80_000 + 100 * 60_000
+    cpu.finish_in_tick_ns = 100 * 60_000
+    cpu.finish_ns = 1000 * 60_000
+    cpu.physics_ns, cpu.logs_ns = 1000 * 40_000, 1000 * 20_000
+    cpu.wait_ns = 1000 * 150_000 + 900 * 60_000
+    cpu.thread_ns = cpu.tick_ns + cpu.wait_ns
+    cpu.proc_ns = cpu.thread_ns + 1000 * 70_000
+    split = cpu.per_tick_us(1000)
+    assert split["steps"] == pytest.approx(80.0)
+    assert split["physics"] == pytest.approx(40.0) and split["logs"] == pytest.approx(20.0)
+    assert split["spin_sleep"] == pytest.approx(150.0)
+    assert split["steps"] + split["physics"] + split["logs"] + split["spin_sleep"] == \
+        pytest.approx(split["loop_thread"])
+    assert split["other_threads"] == pytest.approx(70.0)
+    assert split["process"] == pytest.approx(80 + 60 + 150 + 70)

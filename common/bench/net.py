@@ -77,6 +77,7 @@ from common.logs.live import DEFAULT_RATE_HZ
 from common.logs.mcap_read import empty_table, read_mcap
 from common.net.peer_link import KIND, PEER
 from common.net.zenoh_io import free_port
+from common.realtime import DEFAULT_SPIN_US
 from common.realtime.launcher import UpOptions, run_up
 from common.realtime.rate_loop import cpu_times, steal_time_fraction
 from common.review.network import empty_rx, loop_summary, loop_table, rx_summary
@@ -114,6 +115,10 @@ def _at(values: np.ndarray, index: np.ndarray) -> np.ndarray:
     out = np.full(index.shape, np.nan)
     out[inside] = values[index[inside]]
     return out
+
+
+#: the parts of a side's CPU per tick that the table prints (RealtimeRunner's CpuSplit)
+CPU_SPLIT_NAMES = ("steps", "physics", "logs", "spin_sleep", "other_threads", "process")
 
 
 def analyse(out: Path, rss: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -225,7 +230,7 @@ def _live_watcher(port: int, stop: threading.Event, got: dict[str, Any]) -> None
 
 
 def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool = True,
-              rt_priority: int = 0, spin_us: float = 100.0, live: bool = False,
+              rt_priority: int = 0, spin_us: float = DEFAULT_SPIN_US, live: bool = False,
               transport_floor: bool = True, scenario: str = "paper-sim") -> dict[str, Any]:
     """Run the benchmark (``duration`` seconds of real time plus start-up); with ``live``
     the live view runs (``teleop up --live``) and, if the ``websockets`` package is
@@ -281,6 +286,10 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
         result.update(analyse(folder, res["rss_mb"]))
         result["cpu_ms_per_s"] = res.get("cpu_ms_per_s", {})
         result["cpu_window_s"] = res.get("cpu_window_s", 0.0)
+        # each side's CPU per tick, split by where it goes (the runner's CpuSplit)
+        result["cpu_us_per_tick"] = {role: summ["cpu_us_per_tick"]
+                                     for role, summ in res["summaries"].items()
+                                     if "cpu_us_per_tick" in summ}
     result["steal_frac"] = steal_time_fraction(before)
     if transport_floor:
         measure_floors()
@@ -336,6 +345,9 @@ def print_net_table(r: dict[str, Any]) -> None:
         print(f"  {'log writers':<22}{'':>53}{_ms(cpu.get('log_writers'))}")
         print(f"  {'all programs':<22}{'':>53}{_ms(cpu.get('total'))}   (1000 ms/s = one "
               f"core; over {r.get('cpu_window_s', 0):.1f} s from /proc)")
+    for role, split in (r.get("cpu_us_per_tick") or {}).items():
+        print(f"  {role + ' CPU us/tick':<22} " + ", ".join(
+            f"{name} {split[name]:.0f}" for name in CPU_SPLIT_NAMES if name in split))
     if "loop_floor" in r:
         lf = r["loop_floor"]
         ratios = {role: r["loop"][role]["ratio_to_floor"] for role in ("master", "slave")}
@@ -419,7 +431,7 @@ def cmd_bench_net(args: Any) -> int:
     """``teleop bench net`` (``--live``: without and with the live view)."""
     kw = {"lowlatency": getattr(args, "lowlatency", True),
           "rt_priority": getattr(args, "rt_priority", 0) or 0,
-          "spin_us": getattr(args, "spin_us", 100.0),
+          "spin_us": getattr(args, "spin_us", DEFAULT_SPIN_US),
           "scenario": getattr(args, "scenario", "paper-sim") or "paper-sim"}
     if getattr(args, "live", False):
         from common.logs.live import LiveUnavailable, foxglove_available

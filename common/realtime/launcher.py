@@ -44,6 +44,7 @@ from typing import Any
 from common.compiled import tree_env
 from common.errors import TeleopError
 from common.net.zenoh_io import free_port
+from common.realtime import DEFAULT_SPIN_US
 from common.realtime.proc_cpu import CpuMeter
 
 ROLES = ("relay", "slave", "master")
@@ -156,7 +157,7 @@ class UpOptions:
     start_delay_s: float = 4.0
     lowlatency: bool = True
     rt_priority: int = 0
-    spin_us: float = 100.0
+    spin_us: float = DEFAULT_SPIN_US
     gui: bool = False
     clock_sync: bool = False
     slave_listen: str | None = None
@@ -486,7 +487,7 @@ def add_up_arguments(p: Any) -> None:
     p.add_argument("--rt-priority", type=int, default=50, metavar="N",
                    help="SCHED_FIFO priority for all three programs where permitted, "
                         "else the normal scheduler (default 50; 0: off)")
-    p.add_argument("--spin-us", type=float, default=100.0,
+    p.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_US,
                    help="busy-wait [us] before each deadline in all three programs")
     p.add_argument("--gui", action="store_true", help="PyBullet windows for both arms")
     p.add_argument("--clock-sync", action="store_true",

@@ -10,6 +10,7 @@ from pathlib import Path
 from common.control.predictors import PREDICTORS
 from common.errors import check_number
 from common.net.peer_link import DEFAULT_CONNECT
+from common.realtime import DEFAULT_SPIN_US
 from common.scenario import add_scenario_arguments, add_scheme_argument, scheme_override
 
 #: The run folder a program makes without ``--out`` (see :func:`default_out`).
@@ -38,7 +39,7 @@ class RtOptions:
     config: str | None = None
     lowlatency: bool = False
     rt_priority: int = 0
-    spin_us: float = 100.0
+    spin_us: float = DEFAULT_SPIN_US
     gui: bool = False
     t0_ns: int | None = None
     start_margin_s: float = 1.0
@@ -119,7 +120,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                          "use it too; teleop up does)")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="SCHED_FIFO priority N where permitted (0: off; teleop up uses 50)")
-    ap.add_argument("--spin-us", type=float, default=100.0,
+    ap.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_US,
                     help="busy-wait this long [us] before each tick's deadline, after "
                          "sleeping")
     ap.add_argument("--gui", action="store_true", help="show the arm in a PyBullet window")

@@ -106,6 +106,47 @@ FINISH_LEAD_NS = 150_000
 JUDGE_QUIET_NS = 100_000
 
 
+class CpuSplit:
+    """Where a side's CPU time goes, per tick: the loop thread's own CPU clock
+    (``CLOCK_THREAD_CPUTIME_ID``, four reads a tick, ~0.5 us each) split into the tick
+    (sense, send, receive, control, actuate), the physics step and the logs of
+    :meth:`RealtimeRunner.finish_tick`, and the rest of the wait (the timed sleeps' system
+    calls and the spin before the deadline); the process's CPU clock over the same span
+    less the loop thread's is every other thread (Zenoh's, the subscriber callback's
+    judging, the log sender, the URDF pose logger). ``teleop bench net`` prints it."""
+
+    __slots__ = ("finish_in_tick_ns", "finish_ns", "logs_ns", "physics_ns", "proc0_ns",
+                 "proc_ns", "thread0_ns", "thread_ns", "tick_ns", "wait_ns")
+
+    def __init__(self) -> None:
+        self.tick_ns = self.wait_ns = self.finish_ns = self.finish_in_tick_ns = 0
+        self.physics_ns = self.logs_ns = 0
+        self.proc0_ns = self.thread0_ns = self.proc_ns = self.thread_ns = 0
+
+    def start(self) -> None:
+        """The span begins (the loop's first wait)."""
+        self.proc0_ns, self.thread0_ns = time.process_time_ns(), time.thread_time_ns()
+
+    def stop(self) -> None:
+        """The span ends (the loop is over)."""
+        self.proc_ns = time.process_time_ns() - self.proc0_ns
+        self.thread_ns = time.thread_time_ns() - self.thread0_ns
+
+    def per_tick_us(self, ticks: int) -> dict[str, float]:
+        """Microseconds of CPU per tick: ``steps`` (the tick's own work), ``physics`` and
+        ``logs`` (:meth:`RealtimeRunner.finish_tick`, wherever it ran), ``spin_sleep``
+        (the wait less the finish work run in it), ``loop_thread``, ``other_threads``
+        and ``process``."""
+        n = max(1, ticks) * 1e3
+        finish_in_wait = self.finish_ns - self.finish_in_tick_ns
+        return {"steps": (self.tick_ns - self.finish_in_tick_ns) / n,
+                "physics": self.physics_ns / n, "logs": self.logs_ns / n,
+                "spin_sleep": max(0, self.wait_ns - finish_in_wait) / n,
+                "loop_thread": self.thread_ns / n,
+                "other_threads": max(0, self.proc_ns - self.thread_ns) / n,
+                "process": self.proc_ns / n}
+
+
 class RealtimeRunner:
     """One side's loop from t0 to the end of the run (see the module doc for its steps)."""
 
@@ -177,6 +218,7 @@ class RealtimeRunner:
                              for topic, schema in OPERATOR_SCHEMAS.items()}
                             if self.op_events is not None else {})
         self.op_feedback = program.operator_feedback  # the operator page's view, or None
+        self.cpu = CpuSplit()
 
     # -- the loop --------------------------------------------------------------------------
 
@@ -248,15 +290,27 @@ class RealtimeRunner:
         queue = program.link.queue
         quiet_ns = loop.lead_ns + JUDGE_QUIET_NS
         finish = self.finish_tick
+        # the loop thread's CPU time, split (CpuSplit): the ticks, and the wait with the
+        # finish work inside it; the process's CPU time over the same span
+        cpu = self.cpu
+        thread_ns = time.thread_time_ns
+        cpu.start()
+        t_cpu = thread_ns()
         while k < n_ticks and not stop.requested:
             # the last tick's physics step and logs run in the wait, before the spin
             k_wall = min(loop.wait(finish), n_ticks - 1)
+            t_woke = thread_ns()
+            cpu.wait_ns += t_woke - t_cpu
             queue.prepare_until_ns = 0
             while k <= k_wall:
+                finish_before = cpu.finish_ns
                 finish()  # when the wait had no time for it (a late or catch-up tick)
+                cpu.finish_in_tick_ns += cpu.finish_ns - finish_before
                 self.step(k, catchup=k < k_wall, lateness_ns=time.monotonic_ns()
                           - loop.deadline_ns(k))
                 k += 1
+            t_cpu = thread_ns()
+            cpu.tick_ns += t_cpu - t_woke
             queue.prepare_until_ns = t0_true + k * loop_period - quiet_ns
         finish()
         return self.summary(k)
@@ -294,12 +348,19 @@ class RealtimeRunner:
         unfinished = self.unfinished
         if unfinished is None:
             return
+        t_cpu = time.thread_time_ns()
         self.unfinished = None
         rec, k, t, t_ns, q, lateness_us, catchup = unfinished
         self.side.advance()
+        t_logs = time.thread_time_ns()
         self.log_tick(rec, k, t, t_ns, q, lateness_us, catchup)
         if (k + 1) % self.status_every == 0:
             self.report(k, t, t_ns)
+        cpu = self.cpu
+        t_end = time.thread_time_ns()
+        cpu.physics_ns += t_logs - t_cpu
+        cpu.logs_ns += t_end - t_logs
+        cpu.finish_ns += t_end - t_cpu
 
     # -- the steps -------------------------------------------------------------------------
 
@@ -553,6 +614,7 @@ class RealtimeRunner:
         stats = ticks.summary()
         catchups = self.counters["catchup_ticks"]
         stats.update(missed=catchups, missed_frac=catchups / max(1, ticks.count))
+        self.cpu.stop()
         self.counters["sent"] = k
         close_poses = getattr(self.poses, "close", None)  # a URDF arm's logger thread
         if close_poses is not None:
@@ -579,4 +641,5 @@ class RealtimeRunner:
             **({"operator": self.operator.mailbox.counts()}  # type: ignore[union-attr]
                if self.op_events is not None else {}),
             "setup_end_after_t0_us": self.setup_end_after_t0_us,
+            "cpu_us_per_tick": self.cpu.per_tick_us(k),
         }
