@@ -46,6 +46,9 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
   included (the Zenoh and writer-feeding threads), ``log_writers`` (the programs' MCAP
   writer processes together) and ``total`` (1000 = one core), from ``/proc`` over the run
   after its first second (:mod:`common.realtime.proc_cpu`; ``cpu_window_s`` the window);
+* ``cpu_us_per_tick``: each side's CPU per tick split by where it goes (the tick's steps,
+  physics, logs, spin and sleep, the other threads: the runner's ``CpuSplit``, over the
+  whole loop, from the programs' own CPU clocks);
 * ``steal_frac``: CPU time taken by the hypervisor during the run (``/proc/stat``),
   plus ``cpus`` and the loss/reject counts.
 
