@@ -232,6 +232,17 @@ def test_feedback_shows_the_tip_and_the_box() -> None:
     assert view["space"] == "task" and view["box"][0][2] == 0.0
     assert view["tip"] == pytest.approx(list(sc.arm_model.tip_position(q0)))
     assert view["target"] == pytest.approx(view["tip"])  # released: resting on the handle
+    # the page's drawing: base, the 7 joint origins, the tip (the slave: none received)
+    chain = view["frames_master"]
+    assert len(chain) == 9 and chain[0] == [0.0, 0.0, 0.0] and view["frames_slave"] is None
+    assert chain[-1] == pytest.approx(view["tip"], abs=1e-4)
+    # each link's length is the distance of its joint origins at any q (rigid links)
+    q1 = [v + 0.3 for v in q0]
+    fb.offer(0.1, q0, [0.0] * 7, [0.0] * 7, q1, 0.1, "normal")
+    other = fb.view()["frames_slave"]
+    assert other[-1] == pytest.approx(list(sc.arm_model.tip_position(q1)), abs=1e-4)
+    for a, b, c, d in zip(chain, chain[1:], other, other[1:], strict=False):
+        assert math.dist(a, b) == pytest.approx(math.dist(c, d), abs=3e-4)
 
 
 @pytest.mark.parametrize(("override", "needle"), [
@@ -383,7 +394,8 @@ def test_page_shows_tip_sliders_and_sends_a_tip_target() -> None:
     q0 = list(sc.q0["master"])
     op.torque(0.0, q0, [0.0] * 7)  # the hand rests on the tip
     feedback = OperatorFeedback(op)
-    feedback.offer(0.5, q0, [0.0] * 7, [0.0] * 7, q0, 0.1, "normal")
+    rendered = [0.1 * j - 0.25 for j in range(7)]  # what the hand feels [N m]
+    feedback.offer(0.5, q0, rendered, [0.0] * 7, q0, 0.1034, "safe")
     web = WebSource(op, feedback, port=0)
     browser = Browser("about:blank")
     try:
@@ -393,7 +405,14 @@ def test_page_shows_tip_sliders_and_sends_a_tip_target() -> None:
             "[document.getElementById('task').hidden, document.getElementById('arms').hidden,"
             " ...['tx', 'ty', 'tz'].map(i => document.getElementById(i)).map(s => "
             "[parseFloat(s.min), parseFloat(s.max), parseFloat(s.value)])]")
-        assert shown[0] is False and shown[1] is True  # sliders, no planar drawing
+        assert shown[0] is False and shown[1] is False  # sliders and the two projections
+        # what the master feels, on a 3-D arm too: the rendered torque of each joint, the
+        # measured one-way delay and the safety state (flagged when not normal)
+        values = browser.evaluate("['force', 'delay', 'safety'].map(i => "
+                                  "document.getElementById(i).textContent)")
+        assert [float(x) for x in values[0].split(",")] == pytest.approx(rendered, abs=5e-4)
+        assert values[1:] == ["103.4", "safe"]
+        assert browser.evaluate("document.getElementById('safety').className") == "bad"
         tip = sc.arm_model.tip_position(q0)
         for i, (lo, hi, value) in enumerate(shown[2:]):
             assert (lo, hi) == (op.live.p.q_min[i], op.live.p.q_max[i])
@@ -413,6 +432,29 @@ def test_page_shows_tip_sliders_and_sends_a_tip_target() -> None:
         _arrival, source, (target, _velocity, clutch) = item
         assert source == "web" and clutch is True and len(target) == 3
         assert target[0] == pytest.approx(tip[0], abs=0.005)
+        # the drawing: the master's tip is drawn (blue) where the side view projects it,
+        # and a drag there to a point 10 cm out and 5 cm aside asks for that x and y
+        # (z kept): the drag target
+        want = [tip[0] + 0.1, tip[1] - 0.05, 0.5]
+        got_px = browser.evaluate(f"""(() => {{
+            const [x, y] = pane(1).to({list(tip)});
+            const px = ctx.getImageData(Math.round(x), Math.round(y), 1, 1).data;
+            const [dx, dy] = pane(0).to({want}), r = canvas.getBoundingClientRect();
+            const at = {{clientX: r.left + dx, clientY: r.top + dy, bubbles: true}};
+            canvas.dispatchEvent(new PointerEvent('pointerdown', at));
+            window.dispatchEvent(new PointerEvent('pointerup', at));
+            return [px[0], px[1], px[2], px[3]]; }})()""")
+        assert got_px[3] > 0 and got_px[2] > 150 and got_px[0] < 100, got_px  # blue #26c
+        deadline = time.monotonic() + 10
+        item = None
+        while time.monotonic() < deadline:
+            got = op.mailbox.take()
+            if got is not None and abs(got[2][0][0] - want[0]) < 0.006:
+                item = got
+                break
+            time.sleep(0.02)
+        assert item is not None, op.mailbox.counts()
+        assert item[2][0] == pytest.approx(want, abs=0.006)  # a slider step of 5 mm
     finally:
         browser.close()
         web.close()

@@ -173,6 +173,7 @@ class UrdfArmModel(ArmModel):
         self._theta = np.concatenate([model.inertias[i].toDynamicParameters()
                                       for i in range(1, model.njoints)])
         self._tip_frame = model.getFrameId(tip_link)
+        self.tip_frame_id = self._tip_frame  # the tip link's frame (the operator page's view)
         self._zero = np.zeros(self.n)
         self._regressor = pin.computeJointTorqueRegressor
         self.effort_limits = tuple(float(v) for v in model.effortLimit)

@@ -175,12 +175,23 @@ class InputMailbox:
         self.superseded = 0  # accepted, then replaced by a newer one before a tick took it
         self.rejected = dict.fromkeys(REASONS, 0)
         self.last_error = ""
+        self.last_error_ns = 0  # when last_error was set (time.time_ns)
+        #: inputs checked in another process (the operator server's child,
+        #: :class:`~common.realtime.operator_sources.server_process.RemoteInputs`):
+        #: polled by :meth:`take`, their counters merged by :meth:`counts`
+        self._remotes: tuple[Any, ...] = ()
+
+    def attach(self, remote: Any) -> None:
+        """Also take the inputs of ``remote`` (``poll()`` -> an item or None, never
+        blocking; ``counts()``), before any tick runs."""
+        self._remotes = (*self._remotes, remote)
 
     def reject(self, reason: str, detail: str = "") -> None:
         """Count an input rejected before it could be submitted (e.g. a too large frame)."""
         with self._lock:
             self.rejected[reason] = self.rejected.get(reason, 0) + 1
             self.last_error = f"{reason}: {detail}" if detail else reason
+            self.last_error_ns = time.time_ns()
 
     def submit(self, data: bytes | str | dict[str, Any], source: str,
                arrival_ns: int | None = None) -> bool:
@@ -202,6 +213,7 @@ class InputMailbox:
             if not gate.allow(now):
                 self.rejected["too_frequent"] += 1
                 self.last_error = f"too_frequent: {source}"
+                self.last_error_ns = time.time_ns()
                 return False
             if self._newest is not None:
                 self.superseded += 1
@@ -210,7 +222,18 @@ class InputMailbox:
         return True
 
     def take(self) -> tuple[int, str, Any] | None:
-        """The newest accepted input since the last call (arrival ns, source, parsed)."""
+        """The newest accepted input since the last call (arrival ns, source, parsed),
+        of this process's sources or an attached remote's (the later arrival wins; the
+        other counts as superseded)."""
+        for remote in self._remotes:
+            item = remote.poll()
+            if item is not None:
+                with self._lock:
+                    mine = self._newest
+                    if mine is None or mine[0] <= item[0]:
+                        self._newest = item
+                    if mine is not None:
+                        self.superseded += 1
         if self._newest is None:  # the common case, without the lock
             return None
         with self._lock:
@@ -218,12 +241,23 @@ class InputMailbox:
         return item
 
     def counts(self) -> dict[str, Any]:
-        """Accepted, superseded and rejected counts (by reason)."""
+        """Accepted, superseded and rejected counts (by reason), this process's sources'
+        and the attached remotes' together."""
         with self._lock:
-            return {"accepted": self.accepted, "superseded": self.superseded,
-                    "rejected": dict(self.rejected),
-                    "rejected_total": sum(self.rejected.values()),
-                    "last_error": self.last_error}
+            out = {"accepted": self.accepted, "superseded": self.superseded,
+                   "rejected": dict(self.rejected)}
+            last, last_ns = self.last_error, self.last_error_ns
+        for remote in self._remotes:
+            rc = remote.counts()
+            out["accepted"] += rc["accepted"]
+            out["superseded"] += rc["superseded"]
+            for reason, k in rc["rejected"].items():
+                out["rejected"][reason] = out["rejected"].get(reason, 0) + k
+            if rc["last_error"] and rc["last_error_ns"] >= last_ns:
+                last, last_ns = rc["last_error"], rc["last_error_ns"]
+        out["rejected_total"] = sum(out["rejected"].values())
+        out["last_error"] = last
+        return out
 
 
 def _per_joint(value: tuple[float, ...], n: int, name: str, positive: bool = True) -> None:

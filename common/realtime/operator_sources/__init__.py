@@ -1,8 +1,11 @@
 """Where a person's input comes from: the browser page, the Foxglove app, a gamepad.
 
-Each source runs in its own thread and hands checked inputs to the live operator's
-:class:`~common.world.live_operator.InputMailbox`; the 1 kHz loop takes the newest at
-each tick and never waits. :func:`start_sources` starts the ones the master program's
+The page's server and the Foxglove client-publish server run in a child process of the
+master (:mod:`~.server_process`: a client flooding them costs the loop nothing) and hand
+the newest checked input to the live operator's
+:class:`~common.world.live_operator.InputMailbox` through shared memory; the gamepad
+runs in a thread of the master and submits to it directly. The 1 kHz loop takes the
+newest at each tick and never waits. :func:`start_sources` starts the ones the master program's
 options ask for (``--operator-web``, ``--operator-foxglove``, ``--operator-gamepad``),
 on loopback unless ``--operator-host`` says otherwise.
 """
@@ -27,21 +30,20 @@ def start_sources(opts: Any, operator: Any, feedback: OperatorFeedback) -> list[
     where = "" if host in LOOPBACK else (f" (listening on {host}: reachable from other "
                                          "machines, unauthenticated)")
     try:
-        if opts.operator_web is not None:
-            from common.realtime.operator_sources.web import WebSource
+        web = None if opts.operator_web is None else (host, opts.operator_web)
+        fox = None if opts.operator_foxglove is None else (host, opts.operator_foxglove)
+        if web is not None or fox is not None:  # in a child process: floods cost the loop
+            from common.realtime.operator_sources.server_process import OperatorServer
 
-            web = WebSource(operator, feedback, port=opts.operator_web, host=host,
-                            rt_priority=opts.rt_priority)
-            sources.append(web)
-            print(f"[master] operator page: open {web.url}{where}", file=sys.stderr, flush=True)
-        if opts.operator_foxglove is not None:
-            from common.realtime.operator_sources.foxglove_input import FoxgloveInput
-
-            fox = FoxgloveInput(operator, port=opts.operator_foxglove, host=host)
-            sources.append(fox)
-            print(f"[master] operator input from the Foxglove app: ws://{host}:{fox.port} "
-                  f"(publish on /operator/setpoint or a Twist on /cmd_vel){where}",
-                  file=sys.stderr, flush=True)
+            server = OperatorServer(operator, feedback, web=web, foxglove=fox)
+            sources.append(server)
+            if server.web_port is not None:
+                print(f"[master] operator page: open http://{host}:{server.web_port}/{where}",
+                      file=sys.stderr, flush=True)
+            if server.foxglove_port is not None:
+                print(f"[master] operator input from the Foxglove app: ws://{host}:"
+                      f"{server.foxglove_port} (publish on /operator/setpoint or a Twist on "
+                      f"/cmd_vel){where}", file=sys.stderr, flush=True)
         if opts.operator_gamepad:
             from common.realtime.operator_sources.gamepad import GamepadSource
 

@@ -2,7 +2,11 @@
 
 :meth:`OperatorFeedback.offer` is called once per tick by the real-time runner and only
 stores one tuple (no lock, no copy); the sources' threads read :meth:`OperatorFeedback.view`
-at their own rate (the page at 30 Hz)."""
+at their own rate (the page at 30 Hz). On a task-space hand the view also holds the
+positions of the arm's joint origins and tip, the master's now and the slave's as the
+master sees it (forward kinematics of the hand's own arm model, on a data object of
+this class's own: the loop's is never touched from another thread), which the page
+projects on two planes."""
 
 from __future__ import annotations
 
@@ -22,6 +26,36 @@ class OperatorFeedback:
             link_lengths = (float(p.l1), float(p.l2))
         self.link_lengths = list(link_lengths)
         self._latest: tuple[Any, ...] | None = None
+        self._fk: Any = None  # (arm, pinocchio data) of a task-space hand, built once
+
+    def chain(self, q: list[float] | None) -> list[list[float]] | None:
+        """The points of the arm's drawing at ``q`` [m, world frame]: the base, each joint's
+        origin and the tip (task space; None in joint space, on an arm without a model,
+        or without ``q``)."""
+        hand = getattr(self.operator.live, "hand", None)
+        arm = getattr(hand, "arm", None)
+        if q is None or arm is None:
+            return None
+        model = getattr(arm, "model", None)
+        if model is None or not hasattr(model, "njoints"):  # the planar arm, in the plane
+            l1, l2 = self.link_lengths[0], self.link_lengths[1]
+            e = (l1 * math.cos(q[0]), l1 * math.sin(q[0]))
+            t = (e[0] + l2 * math.cos(q[0] + q[1]), e[1] + l2 * math.sin(q[0] + q[1]))
+            return [[0.0, 0.0, 0.0], [e[0], e[1], 0.0], [t[0], t[1], 0.0]]
+        import numpy as np
+        import pinocchio as pin
+
+        if self._fk is None:
+            self._fk = model.createData()
+        data = self._fk
+        pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+        points = [[0.0, 0.0, 0.0]] + [
+            [round(float(v), 4) for v in data.oMi[j].translation]
+            for j in range(1, model.njoints)]
+        tip_frame = getattr(arm, "tip_frame_id", None)
+        if tip_frame is not None:
+            points.append([round(float(v), 4) for v in data.oMf[tip_frame].translation])
+        return points
 
     def offer(self, t: float, q: list[float], tau_cmd: list[float], tau_op: list[float],
               peer_q: list[float] | None, delay_s: float, safety: str) -> None:
@@ -43,7 +77,8 @@ class OperatorFeedback:
             tip = live.hand.last_tip
             task = {"space": "task", "tip": None if tip is None else list(tip),
                     "box": [list(live.p.q_min), list(live.p.q_max)],
-                    "max_speed": live.p.max_rate[0]}
+                    "max_speed": live.p.max_rate[0], "frames_master": self.chain(list(q)),
+                    "frames_slave": self.chain(None if peer_q is None else list(peer_q))}
         return {**task, "t": t, "q_master": list(q), "q_slave_seen": None if peer_q is None
                 else list(peer_q), "rendered_torque": list(tau_cmd), "tau_op": list(tau_op),
                 "delay_ms": None if not math.isfinite(delay_s) else delay_s * 1e3,

@@ -66,7 +66,11 @@ FEEDBACK_SCHEMA = {
                    "box": {"type": "array", "description": "task space: the workspace box "
                            "[x_min, x_max] [m]"},
                    "max_speed": {"type": "number", "description": "task space: the "
-                                 "target's speed limit [m/s]"}}}
+                                 "target's speed limit [m/s]"},
+                   "frames_master": {"type": ["array", "null"], "description": "task space:"
+                                     " the master's base, joint origins and tip [m]"},
+                   "frames_slave": {"type": ["array", "null"], "description": "task space: "
+                                    "the same of the slave as the master sees it [m]"}}}
 
 
 #: Web origins besides the page's own that may open a WebSocket here: the Foxglove and
