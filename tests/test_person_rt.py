@@ -34,6 +34,8 @@ DURATION_S = 7.0
 #: what the test needs of the run after the clutch is engaged (the flood's second, the
 #: page's samples, the hand's let-go after the page closes)
 ENGAGED_S = 4.5
+#: the real-time target: missed ticks of a loop (docs/benchmarks.md)
+RT_TARGET = 0.001
 
 needs_chromium = pytest.mark.skipif(chromium_path() is None,
                                     reason="no chromium (apt-get install chromium)")
@@ -60,7 +62,8 @@ def _page_values(b: Browser) -> dict[str, str]:
 def _flood(url: str, seconds: float, sent: dict[str, int]) -> None:
     """Three 1 MB frames, each on a connection of its own; then junk as fast as it goes
     (10 kHz at most) for ``seconds``: NaN, out-of-range, malformed JSON, reconnecting
-    whenever the server closes the connection (at once) or refuses it (after 100 ms)."""
+    whenever the server closes the connection (at once) or refuses it (after 1 ms: a
+    connection flood too)."""
     from websockets.exceptions import ConnectionClosed, InvalidStatus
     from websockets.sync.client import connect
 
@@ -84,9 +87,9 @@ def _flood(url: str, seconds: float, sent: dict[str, int]) -> None:
                     i += 1
                     if i % 10 == 0:
                         time.sleep(0.001)  # at most ~10 messages per ms
-        except InvalidStatus:  # refused while the server cools down: retry, as a client
-            sent["refused"] += 1  # would (a tight reconnect loop is another attack: docs)
-            time.sleep(0.1)
+        except InvalidStatus:  # refused while the server cools down: retry at once
+            sent["refused"] += 1
+            time.sleep(0.001)
         except (ConnectionClosed, OSError):
             pass
     sent["n"] = i
@@ -227,7 +230,8 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
     tau_replay = [replay.torque(x["t"], x["q"], x["qd"]) for x in master]
     assert tau_replay == [x["tau_ext"] for x in master]
     # the loops while the client flooded, against the rest of the same run: the flood
-    # may not make them miss ticks beyond the run's real-time target (0.5 %)
+    # (read by the operator server, a child process) may not make the master miss ticks
+    # beyond the real-time target (0.1 %)
     flood_missed = {}
     for role in ("master", "slave"):
         t_ns, miss = _loop_ticks(out / f"{role}.mcap", role)
@@ -238,13 +242,13 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
     # reaches), must have kept the target, or the machine disturbed the run
     rest = max(v[1] for v in flood_missed.values())
     slave_during = flood_missed["slave"][0]
-    if rest > 0.005 or slave_during > 0.005:
+    if rest > RT_TARGET or slave_during > RT_TARGET:
         pytest.skip(f"the machine disturbed this run (load {os.getloadavg()[0]:.1f}): the "
                     f"loops missed up to {rest:.2%} of their ticks outside the flood and the "
                     f"slave, which the flood does not reach, {slave_during:.2%} during it "
                     f"({flood_missed}): the flood's effect on the master is not judged")
     during_frac, _rest, n = flood_missed["master"]
-    assert n > 500 and during_frac <= 0.005, flood_missed
+    assert n > 500 and during_frac <= RT_TARGET, flood_missed
 
 
 @pytest.mark.skipif(not foxglove_available(), reason="the live extra (foxglove-sdk)")

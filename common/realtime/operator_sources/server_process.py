@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import struct
 import subprocess
 import sys
 import threading
@@ -62,6 +63,9 @@ class RemoteInputs:
     def __init__(self, inputs: Slot, counts: Slot) -> None:
         self.inputs = inputs
         self.counts_slot = counts
+        self._mem = inputs.mem  # the loop's fast path reads the count word directly
+        self._count_at = inputs.offset + 8
+        self._unpack = struct.Struct("<Q").unpack_from
         self.taken = 0  # the child's accepted count at the input the loop took last
         self.skipped = 0  # accepted by the child, replaced before a tick took them
         self._final: dict[str, Any] | None = None
@@ -69,7 +73,7 @@ class RemoteInputs:
     def poll(self) -> tuple[int, str, Any] | None:
         """The newest input the child accepted since the last poll (arrival ns, source,
         (target, velocity, clutch)), or None; never blocks."""
-        if self.inputs.count() == self.taken:  # the common case: one 8-byte read
+        if self._unpack(self._mem, self._count_at)[0] == self.taken:  # the common case
             return None
         got = self.inputs.read()
         if got is None:  # the child is writing it: the next tick takes it

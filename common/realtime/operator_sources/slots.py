@@ -18,7 +18,8 @@ import os
 import struct
 import tempfile
 
-_HEAD = struct.Struct("<QQI")  # sequence, count (what the writer stored so far), length
+#: sequence, count (what the writer stored so far), length; then the data
+_HEAD = struct.Struct("<QQI")
 HEAD_BYTES = _HEAD.size
 
 
