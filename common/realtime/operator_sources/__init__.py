@@ -35,7 +35,8 @@ def start_sources(opts: Any, operator: Any, feedback: OperatorFeedback) -> list[
         if web is not None or fox is not None:  # in a child process: floods cost the loop
             from common.realtime.operator_sources.server_process import OperatorServer
 
-            server = OperatorServer(operator, feedback, web=web, foxglove=fox)
+            server = OperatorServer(operator, feedback, web=web, foxglove=fox,
+                                    rt_priority=opts.rt_priority)
             sources.append(server)
             if server.web_port is not None:
                 print(f"[master] operator page: open http://{host}:{server.web_port}/{where}",

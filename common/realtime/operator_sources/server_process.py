@@ -109,8 +109,9 @@ class OperatorServer:
     """The operator servers in a child process (module doc); :meth:`close` stops it."""
 
     def __init__(self, operator: Any, feedback: Any, web: tuple[str, int] | None,
-                 foxglove: tuple[str, int] | None) -> None:
+                 foxglove: tuple[str, int] | None, rt_priority: int = 0) -> None:
         self.operator = operator
+        self.rt_priority = rt_priority
         self.feedback = feedback
         self.mailbox = operator.mailbox
         fd, self._mem = shared_memory(SHARED_BYTES)
@@ -167,7 +168,18 @@ class OperatorServer:
 
     def _write_views(self) -> None:
         """The page's view for the child, at :data:`VIEW_HZ` (a thread of the master: one
-        small serialisation per period, not per frame a client sends)."""
+        small serialisation per period, not per frame a client sends).
+
+        With the loops under SCHED_FIFO this thread runs one priority above them, as the
+        subscriber callbacks do (:func:`~common.realtime.rate_loop.io_priority`): its work
+        is bounded (one view per period, ~50 us), and under the normal scheduler another
+        process preempted it while it held the interpreter lock, and the master's loop
+        waited for the lock (measured: the master missed 9.5 % of its ticks during a flood
+        that kept the machine's other processes busy, the slave 0.14 %)."""
+        if self.rt_priority:
+            from common.realtime.rate_loop import io_priority, promote_calling_thread
+
+            promote_calling_thread(io_priority(self.rt_priority))
         period = 1.0 / VIEW_HZ
         n = 0
         while not self._stop.wait(period):

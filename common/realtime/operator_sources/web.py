@@ -9,8 +9,10 @@ and ``/ws`` is a WebSocket on which the page sends setpoints
 
 The server runs its own asyncio loop in a daemon thread: a setpoint goes through
 :meth:`~common.world.live_operator.InputMailbox.submit` (checked, counted, newest only)
-and the 1 kHz loop never waits for it. It listens on loopback unless ``--operator-host``
-says otherwise (and then says so on stderr). Frames above
+and the 1 kHz loop never waits for it. The master program runs it in a child process
+(:mod:`~.server_process`), so that reading a flood does not take the interpreter from
+the loop; in one process (tests) it works the same. It listens on loopback unless
+``--operator-host`` says otherwise (and then says so on stderr). Frames above
 :data:`~common.world.live_operator.MAX_INPUT_BYTES` are rejected and counted as
 ``oversize`` (up to :data:`MAX_FRAME_BYTES` without closing the connection; a larger
 one closes it before it is read, and is counted too). A connection sending more than
