@@ -255,10 +255,14 @@ def _lower_priority() -> None:
 def child_main() -> int:
     """The child: read the configuration line, serve, publish, exit at stdin's end."""
     import mmap
+    import signal
     import types
 
     from common.control.hand import LiveHandParams
 
+    # Ctrl-C reaches the whole process group: the master ends the run and then closes
+    # this child's stdin (it must not die first, with a traceback)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _lower_priority()
     config = orjson.loads(sys.stdin.readline())
     mem = mmap.mmap(config["fd"], SHARED_BYTES)
