@@ -151,3 +151,34 @@ def test_a_taken_port_is_one_line_from_the_child() -> None:
                                               f"{port}.*pick another port") as exc:
             OperatorServer(op, OperatorFeedback(op), web=("127.0.0.1", port), foxglove=None)
     assert "\n" not in str(exc.value)
+
+
+def test_the_child_page_thread_runs_below_the_loops_within_its_budget() -> None:
+    """Within its budget the page's thread is under SCHED_FIFO one below the loops (it
+    never delays a tick); past the budget, under the normal scheduler."""
+    import os
+
+    from common.realtime.operator_sources.server_process import BelowLoopsBudget
+
+    seen: list[tuple[int, int]] = []
+
+    def work() -> None:
+        budget = BelowLoopsBudget(50, rate_hz=1000.0, burst=3.0)
+        t = 1_000_000_000
+        for _ in range(3):  # the burst: high
+            budget.charge(t)
+        seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+        budget.charge(t)  # a fourth unit in the same instant: beyond the budget
+        seen.append((os.sched_getscheduler(0), budget.over))
+        budget.charge(t + 2_000_000)  # 2 ms later: two tokens back
+        seen.append((os.sched_getscheduler(0), budget.over))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+    if not hasattr(os, "SCHED_FIFO"):
+        pytest.skip("no SCHED_FIFO on this platform")
+    thread = threading.Thread(target=work)
+    thread.start()
+    thread.join(5)
+    if seen and seen[0][0] != os.SCHED_FIFO:
+        pytest.skip("SCHED_FIFO not permitted for this thread")
+    assert seen == [(os.SCHED_FIFO, 49), (os.SCHED_OTHER, 1), (os.SCHED_FIFO, 1)]

@@ -7,8 +7,9 @@ interpreter with the 1 kHz loop, and a client flooding them at 10 kHz took it fr
 loop (the master missed 0.09-0.79 % of its ticks during a flood, docs/person-in-the-loop.md).
 :class:`OperatorServer` runs both in a child process instead (``python -m
 common.realtime.operator_sources.server_process``, started by the master, on loopback
-unless told otherwise), under the normal scheduler and a lower priority (nice
-:data:`CHILD_NICE`) than the loops: there every frame is origin-checked, rate-limited,
+unless told otherwise), below the loops (the normal scheduler at nice :data:`CHILD_NICE`,
+and the page's thread under SCHED_FIFO one priority below the loops within a budget,
+:class:`BelowLoopsBudget`): there every frame is origin-checked, rate-limited,
 parsed, bounds-checked and counted exactly as before (the same classes, an
 :class:`~common.world.live_operator.InputMailbox` with the live hand's limits), and only
 the newest accepted setpoint crosses to the master, through a :class:`~.slots.Slot` in
@@ -121,6 +122,7 @@ class OperatorServer:
         config = {"fd": fd, "limits": dataclasses.asdict(live.p), "m": int(live.m),
                   "max_input_hz": float(self.mailbox.max_input_hz),
                   "task_space": bool(getattr(operator, "task_space", False)),
+                  "rt_priority": int(rt_priority),
                   "web": None if web is None else {"host": web[0], "port": web[1]},
                   "foxglove": None if foxglove is None else {"host": foxglove[0],
                                                              "port": foxglove[1]}}
@@ -243,6 +245,50 @@ def _child_mailbox(limits: Any, m: int, max_input_hz: float, inputs: Slot) -> An
     return PublishingMailbox(limits, m, max_input_hz)
 
 
+class BelowLoopsBudget:
+    """The child's page-server thread: SCHED_FIFO one priority *below* the loops within a
+    budget of ``rate_hz`` units of work a second (frames, handshakes, feedback messages),
+    the normal scheduler beyond it.
+
+    Below the loops it never delays a tick; above every normal process it stays
+    responsive on a loaded machine (at nice :data:`CHILD_NICE` alone, under load average
+    14, it did not answer a WebSocket handshake within a second). A flood exhausts the
+    budget and is then read only with what the normal scheduler leaves it.
+    (:class:`~common.realtime.rate_loop.PriorityBudget` is the same bucket for threads
+    that run above the loops.)"""
+
+    def __init__(self, loop_priority: int, rate_hz: float = 1000.0,
+                 burst: float = 20.0) -> None:
+        self.priority = max(1, loop_priority - 1)
+        self.rate_per_ns = rate_hz * 1e-9
+        self.burst = burst
+        self.tokens = burst
+        self.t_ns = 0
+        self.high = False
+        self.over = 0  # units of work done under the normal scheduler
+
+    def charge(self, now_ns: int) -> None:
+        """Pay for one unit of work at ``now_ns`` (monotonic ns)."""
+        tokens = self.burst
+        if self.t_ns:
+            tokens = min(tokens, self.tokens + (now_ns - self.t_ns) * self.rate_per_ns)
+        self.t_ns = now_ns
+        try:
+            if tokens >= 1.0:
+                self.tokens = tokens - 1.0
+                if not self.high:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+                    self.high = True
+            else:
+                self.tokens = tokens
+                self.over += 1
+                if self.high:
+                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                    self.high = False
+        except (AttributeError, OSError):  # not permitted here: the normal scheduler
+            self.high = False
+
+
 def _lower_priority() -> None:
     """Below the loops: the normal scheduler (not a real-time class a parent may have
     had) and nice :data:`CHILD_NICE`."""
@@ -296,8 +342,10 @@ def child_main() -> int:
         if config["web"] is not None:
             from common.realtime.operator_sources.web import WebSource
 
+            loops = int(config.get("rt_priority", 0))
             web = WebSource(operator, SlotFeedback(), port=config["web"]["port"],
-                            host=config["web"]["host"])
+                            host=config["web"]["host"],
+                            charge=BelowLoopsBudget(loops).charge if loops > 1 else None)
             servers.append(web)
             ports["web"] = web.port
         if config["foxglove"] is not None:

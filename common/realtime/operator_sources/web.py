@@ -117,7 +117,8 @@ class WebSource:
     """The page and its WebSocket (see the module doc); :meth:`close` stops it."""
 
     def __init__(self, operator: Any, feedback: OperatorFeedback, port: int = 8780,
-                 host: str = "127.0.0.1", rt_priority: int = 0) -> None:
+                 host: str = "127.0.0.1", rt_priority: int = 0,
+                 charge: Any = None) -> None:
         try:
             import websockets  # noqa: F401
         except ImportError:
@@ -133,8 +134,10 @@ class WebSource:
         # under the normal scheduler, preempted by any other process while it held the
         # interpreter lock, it made the master's loop wait for the lock (the master missed
         # more ticks than the slave, which has no such thread, on a loaded machine)
-        self._charge: Any = None
-        if rt_priority:
+        # (``charge``: the caller's own budget, called once per unit of work with
+        # time.monotonic_ns(); the operator server's child passes one below the loops)
+        self._charge: Any = charge
+        if rt_priority and charge is None:
             from common.realtime.rate_loop import PriorityBudget
 
             self._charge = PriorityBudget(rt_priority, rate_hz=1000.0).charge
