@@ -176,8 +176,8 @@ class OperatorServer:
         subscriber callbacks do (:func:`~common.realtime.rate_loop.io_priority`): its work
         is bounded (one view per period, ~50 us), and under the normal scheduler another
         process preempted it while it held the interpreter lock, and the master's loop
-        waited for the lock (measured: the master missed 9.5 % of its ticks during a flood
-        that kept the machine's other processes busy, the slave 0.14 %)."""
+        waited for the lock (the likely cause of one run, load average 16, in which the
+        master missed 9.5 % of its ticks during a flood and the slave 0.14 %)."""
         if self.rt_priority:
             from common.realtime.rate_loop import io_priority, promote_calling_thread
 
