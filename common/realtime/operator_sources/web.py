@@ -9,8 +9,10 @@ and ``/ws`` is a WebSocket on which the page sends setpoints
 
 The server runs its own asyncio loop in a daemon thread: a setpoint goes through
 :meth:`~common.world.live_operator.InputMailbox.submit` (checked, counted, newest only)
-and the 1 kHz loop never waits for it. It listens on loopback unless ``--operator-host``
-says otherwise (and then says so on stderr). Frames above
+and the 1 kHz loop never waits for it. The master program runs it in a child process
+(:mod:`~.server_process`), so that reading a flood does not take the interpreter from
+the loop; in one process (tests) it works the same. It listens on loopback unless
+``--operator-host`` says otherwise (and then says so on stderr). Frames above
 :data:`~common.world.live_operator.MAX_INPUT_BYTES` are rejected and counted as
 ``oversize`` (up to :data:`MAX_FRAME_BYTES` without closing the connection; a larger
 one closes it before it is read, and is counted too). A connection sending more than
@@ -66,7 +68,11 @@ FEEDBACK_SCHEMA = {
                    "box": {"type": "array", "description": "task space: the workspace box "
                            "[x_min, x_max] [m]"},
                    "max_speed": {"type": "number", "description": "task space: the "
-                                 "target's speed limit [m/s]"}}}
+                                 "target's speed limit [m/s]"},
+                   "frames_master": {"type": ["array", "null"], "description": "task space:"
+                                     " the master's base, joint origins and tip [m]"},
+                   "frames_slave": {"type": ["array", "null"], "description": "task space: "
+                                    "the same of the slave as the master sees it [m]"}}}
 
 
 #: Web origins besides the page's own that may open a WebSocket here: the Foxglove and
@@ -111,7 +117,8 @@ class WebSource:
     """The page and its WebSocket (see the module doc); :meth:`close` stops it."""
 
     def __init__(self, operator: Any, feedback: OperatorFeedback, port: int = 8780,
-                 host: str = "127.0.0.1", rt_priority: int = 0) -> None:
+                 host: str = "127.0.0.1", rt_priority: int = 0,
+                 charge: Any = None) -> None:
         try:
             import websockets  # noqa: F401
         except ImportError:
@@ -127,8 +134,10 @@ class WebSource:
         # under the normal scheduler, preempted by any other process while it held the
         # interpreter lock, it made the master's loop wait for the lock (the master missed
         # more ticks than the slave, which has no such thread, on a loaded machine)
-        self._charge: Any = None
-        if rt_priority:
+        # (``charge``: the caller's own budget, called once per unit of work with
+        # time.monotonic_ns(); the operator server's child passes one below the loops)
+        self._charge: Any = charge
+        if rt_priority and charge is None:
             from common.realtime.rate_loop import PriorityBudget
 
             self._charge = PriorityBudget(rt_priority, rate_hz=1000.0).charge
