@@ -106,12 +106,14 @@ def test_delay_past_the_history_is_held_at_it_and_counted() -> None:
     f = rng.normal(size=(ticks, 3))
     r0 = np.array([0.2, 0.2, -0.1])
     # every 10th tick asks for more than the history; early ticks for more than seen
-    delays = [60 if k % 10 == 0 else 35 + (k % 6) for k in range(ticks)]
+    # and every 10th, 5 ticks later, exactly one tick more than the history holds
+    delays = [60 if k % 10 == 0 else history + 1 if k % 10 == 5 else 35 + (k % 6)
+              for k in range(ticks)]
     pred = make_predictor("conventional", P3, list(r0), PredictorConfig(max_delay_steps=history))
     got = run(pred, r, u, f, delays, history)
     expect = simulate(P3, np.array(P3.e_conv), r0, r, u, f, delays, history)
     np.testing.assert_allclose(got, expect[:ticks], rtol=1e-10, atol=1e-12)
-    assert pred.clamped == ticks // 10
+    assert pred.clamped == sum(1 for n in delays if n > history)
 
 
 def test_first_prediction_is_the_start_state_and_feedback_starts_from_it() -> None:
