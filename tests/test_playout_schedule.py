@@ -78,6 +78,8 @@ def test_fixed_playout_delay_is_held_at_the_history() -> None:
 def test_off_mode_hands_out_the_newest_and_counts_nothing() -> None:
     buf = PlayoutBuffer(PlayoutConfig(), dt=0.001, history=10)
     assert not buf.enabled and buf.release(0) is None
+    buf.offer(0, 0, _sample(0))  # the peer's first tick is a sample like any other
+    assert buf.release(0).k == 0
     buf.offer(5, 3, _sample(3))
     buf.offer(6, 1, _sample(1))  # older: not the newest
     assert buf.release(6).k == 3
@@ -156,6 +158,24 @@ def test_adaptive_start_and_first_decision() -> None:
     assert buf.tv(5) == 20 and buf.tv(6) == 32
 
 
+@pytest.mark.parametrize("percentile, ages, expect", [
+    (100.0, [30, 31, 44, 30], 44 + 2),  # the 100th percentile is the oldest age
+    (0.0, [-5, -5, 9, 12], 0 + 2),  # the youngest; a negative age (skewed clocks) counts as 0
+    (50.0, [10, 20, 30, 40], 30 + 2),  # rank int(4 * 0.5) = 2 of the sorted ages
+])
+def test_adaptive_percentile_rank_of_the_recent_ages(percentile: float, ages: list[int],
+                                                      expect: int) -> None:
+    """The first decision (at tick len(ages)) from the ages of that many arrivals."""
+    cfg = PlayoutConfig(mode="adaptive", window_s=0.016, margin_ms=2, step_ms=100,
+                        max_ms=80, lead_ms=5, percentile=percentile, initial_ms=15)
+    buf = PlayoutBuffer(cfg, dt=0.001, history=100)
+    k = 0
+    for k, a in enumerate(ages, start=1):  # ticks 1..n: no decision before tick 4
+        buf.offer(k, k - a, _sample(k - a))
+        buf.release(k)
+    assert k == 4 and buf.announcement() == [15, expect, 4 + 6]
+
+
 def test_replica_delay_follows_the_announcement() -> None:
     assert replica_delay(None, 10, 7) == 7
     assert replica_delay([3, 9, 10], 9, 7) == 3
@@ -170,10 +190,20 @@ def _peer_input(cfg: PlayoutConfig, max_n: int = 50) -> PeerInput:
                      max_n=max_n)
 
 
+def test_peer_input_starts_normal_before_its_first_watch() -> None:
+    pi = _peer_input(PlayoutConfig())
+    st = pi.state
+    assert (st.mode, st.weight, st.reason, st.silence_ticks, st.changed) == \
+        ("normal", 1.0, "", 0, False)
+    assert pi.watchdog.intervals == 0 and pi.announce is None and pi.events == []
+
+
 def test_peer_input_off_mode_takes_the_newest_and_sets_its_age_within_bounds() -> None:
     pi = _peer_input(PlayoutConfig(), max_n=8)
     assert pi.announcement() is None and pi.n_replica(0) is None
     assert pi.release(0) is None
+    pi.offer(0, _sample(0))  # the peer's first tick is a sample like any other
+    assert pi.release(0).k == 0
     pi.offer(10, _sample(7))
     pi.offer(10, _sample(6))  # older: ignored
     s = pi.release(10)

@@ -178,7 +178,8 @@ class PlayoutBuffer:
             hist[ages.popleft()[1]] -= 1
         if k % self._decide_every or k < self.switch_k or not ages:
             return
-        want = int(len(ages) * self.cfg.percentile / 100.0)
+        # the 0-based rank of the percentile among the recent ages (100: the oldest one)
+        want = min(int(len(ages) * self.cfg.percentile / 100.0), len(ages) - 1)
         acc, pct = 0, 0
         for a, c in enumerate(hist):
             acc += c
