@@ -182,3 +182,31 @@ def test_a_common_config_is_converted_to_the_predictors_own_keeping_its_history(
     assert make_predictor("proposed", P, [0.0, 0.0], common).cfg is common
     default = make_predictor("conventional", P, [0.0, 0.0])
     assert type(default.cfg) is ConventionalConfig and default.cfg.max_delay_steps == 4000
+
+
+P3 = ControlParams(mbar=(2.0, 1.5, 1.0), lam=(2.0, 1.5, 3.0), k=(7.0, 4.0, 6.0),
+                   ki=(8.0, 5.0, 4.0), lam_i=(5.0, 3.0, 2.0), e_conv=(-0.2, -0.3, -0.1),
+                   n_joints=3)
+
+
+def test_three_joint_proposed_clamps_like_the_planar_one() -> None:
+    """The general (n-joint) path: delays past the ticks seen, negative, exactly one past
+    the history and far past it, each against (18) with the delay clamped by hand."""
+    history = 6
+    phi = np.array([math.exp(-k / m * P3.dt) for k, m in zip(P3.k, P3.mbar, strict=True)])
+    kg = np.array(P3.k)
+    rng = np.random.default_rng(17)
+    u = rng.normal(size=(12, 3))
+    pred = make_predictor("proposed", P3, [0.0] * 3, PredictorConfig(max_delay_steps=history))
+    r_s, f_s = np.array([0.3, -0.6, 0.2]), np.array([0.9, 0.1, -0.4])
+    cases = {2: [(5, 2, 0), (-1, 0, 0)], 11: [(7, 6, 1), (30, 6, 1), (6, 6, 0), (0, 0, 0)]}
+    for k in range(12):
+        for n, used, counted in cases.get(k, []):
+            before = pred.clamped
+            got = np.array(pred.predict(list(r_s), list(f_s), n))
+            window = sum((phi ** (k - 1 - i) * (1.0 - phi) * u[i] for i in range(k - used, k)),
+                         np.zeros(3))
+            expect = phi ** used * r_s + window + (1.0 - phi ** used) * f_s / kg
+            np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-15)
+            assert pred.clamped - before == counted, (k, n)
+        pred.commit(list(u[k]))
