@@ -33,6 +33,15 @@ def test_safety_defaults_reach_the_watchdog_of_a_scenario_without_the_table() ->
     assert (cfg.max_age_ms, cfg.startup_grace_ms) == (None, None)
 
 
+def test_startup_grace_is_the_nominal_delay_plus_one_second() -> None:
+    cfg = SafetyConfig()
+    for nominal_s, grace in ((2.0, 3000), (0.25, 1250), (0.0, 1000)):
+        wd = LinkWatchdog.from_config(cfg, dt=0.001, max_age_ms=100.0, nominal_delay_s=nominal_s)
+        assert wd.grace == grace, nominal_s
+    coarse = LinkWatchdog.from_config(cfg, dt=0.002, max_age_ms=100.0, nominal_delay_s=2.0)
+    assert (coarse.grace, coarse.silence, coarse.max_age) == (1500, 25, 50)
+
+
 def test_safety_values_given_override_the_derived_ones() -> None:
     cfg = SafetyConfig.from_dict({"max_age_ms": 30, "startup_grace_ms": 250, "silence_ms": 7,
                                   "resume_ms": 2.5, "enabled": False})
