@@ -12,6 +12,8 @@ with a sort of the recent ages (the buffer keeps a histogram).
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 import pytest
 
@@ -99,13 +101,15 @@ def _adaptive_reference(cfg: PlayoutConfig, dt: float, history: int, ages_at: di
     lead = round((cfg.lead_ms if cfg.lead_ms is not None else cfg.max_ms) * 1e-3 / dt) + 1
     before = after = tv0
     switch = 0
-    seen: list[tuple[int, int]] = []
+    seen: deque[tuple[int, int]] = deque()
     out = []
     for k in range(ticks):
         if k in ages_at:
             seen.append((k, min(max(ages_at[k], 0), history + 1)))
-        recent = sorted(a for t, a in seen if t > k - window)
-        if k % every == 0 and k >= switch and recent:
+        while seen and seen[0][0] <= k - window:  # only the last `window` ticks count
+            seen.popleft()
+        if k % every == 0 and k >= switch and seen:
+            recent = sorted(a for _, a in seen)
             pct = recent[int(len(recent) * cfg.percentile / 100.0)]
             target = min(pct + margin, cap)
             if abs(target - after) > margin // 2:
