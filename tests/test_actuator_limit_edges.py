@@ -55,3 +55,17 @@ def test_the_limiter_does_not_change_the_commanded_list() -> None:
     assert cmd == [9.0, -9.0]
     assert lim.limits.tau_max == (2.0, 1.0) and lim.tau_max == (2.0, 1.0)
     assert lim.qd_max == (1.0, 0.5)
+
+
+def test_a_fresh_limiter_has_not_acted() -> None:
+    lim = _limiter()
+    assert lim.active is False
+    assert lim.counts() == {"tau_saturated_ticks": 0, "speed_limited_ticks": 0}
+
+
+def test_clipping_from_above_alone_is_counted() -> None:
+    lim = _limiter()
+    assert lim.apply([5.0, 0.0], [0.0, 0.0]) == [2.0, 0.0]
+    assert lim.active and lim.saturated_ticks == 1
+    assert lim.apply([0.0, 1.5], [0.0, 0.0]) == [0.0, 1.0]
+    assert lim.active and lim.saturated_ticks == 2 and lim.speed_limited_ticks == 0

@@ -240,6 +240,16 @@ def test_peer_input_fixed_playout_announces_once_and_releases_due_samples() -> N
                                       "switch_k": 0, "late_for_playout": 0})]
 
 
+def test_peer_input_playout_event_carries_the_time_of_its_tick() -> None:
+    pi = _peer_input(PlayoutConfig(mode="fixed", delay_ms=2))
+    pi.offer(7, _sample(5))
+    assert pi.release(7).k == 5
+    assert pi.events == [("playout", {"t": pytest.approx(0.007), "k": 7, "mode": "fixed",
+                                      "t_v_ms": 2.0, "switch_k": 0, "late_for_playout": 0})]
+    pi.release(8)
+    assert len(pi.events) == 1  # the schedule did not change: no second event
+
+
 def test_peer_input_safety_events_and_summary() -> None:
     pi = _peer_input(PlayoutConfig(mode="fixed", delay_ms=3))
     pi.events.clear()
