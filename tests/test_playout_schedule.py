@@ -180,6 +180,69 @@ def test_adaptive_percentile_rank_of_the_recent_ages(percentile: float, ages: li
     assert k == 4 and buf.announcement() == [15, expect, 4 + 6]
 
 
+def _adaptive(ages: dict[int, int], **cfg: float) -> list[list[int]]:
+    """The announcement after each tick 1..max(ages) with these arrival ages."""
+    buf = PlayoutBuffer(PlayoutConfig(mode="adaptive", **cfg), dt=0.001, history=200)
+    out = []
+    for k in range(1, max(ages) + 1):
+        buf.offer(k, k - ages[k], _sample(k - ages[k]))
+        buf.release(k)
+        out.append(buf.announcement())
+    return out
+
+
+def test_adaptive_one_tick_window_decides_every_tick_by_one_tick_steps() -> None:
+    """window 1 tick: only this tick's arrival counts, a decision every tick (window // 4
+    held at 1), a step of 1 ms moves T_v by one tick, decided one tick ahead."""
+    got = _adaptive({k: 30 if k % 2 else 0 for k in range(1, 5)}, window_s=0.001,
+                    percentile=50.0, margin_ms=0, step_ms=1, lead_ms=0, max_ms=50,
+                    initial_ms=10)
+    assert got == [[10, 11, 2], [11, 10, 3], [10, 11, 4], [11, 10, 5]]
+
+
+def test_adaptive_decides_every_quarter_window_in_whole_ticks() -> None:
+    """window 10 ticks: a decision every 2 ticks (10 // 4), at ticks 0, 2, 4, ..."""
+    buf = PlayoutBuffer(PlayoutConfig(mode="adaptive", window_s=0.01, percentile=50.0,
+                                      margin_ms=0, step_ms=100, lead_ms=0, initial_ms=10),
+                        dt=0.001, history=200)
+    seen = []
+    for k, age in enumerate([30, 60, 60]):
+        buf.offer(k, k - age, _sample(k - age))
+        buf.release(k)
+        seen.append(buf.announcement())
+    assert seen == [[10, 30, 1], [10, 30, 1], [30, 60, 3]]
+
+
+def test_adaptive_moves_only_by_more_than_half_a_margin() -> None:
+    """margin 4 ticks: a target 2 ticks away (half a margin) is no reason to change."""
+    got = _adaptive({1: 14, 2: 13, 3: 13}, window_s=0.004, percentile=50.0, margin_ms=4,
+                    step_ms=100, lead_ms=0, initial_ms=20)
+    assert got == [[20, 20, 0], [20, 20, 0], [20, 17, 4]]
+
+
+def test_adaptive_window_drops_an_arrival_exactly_one_window_old() -> None:
+    """window 4 ticks, 100th percentile: the age-50 arrival of tick 1 counts up to tick 4
+    and is gone at tick 5 (the window holds ticks k-3..k)."""
+    got = _adaptive({1: 50, 2: 10, 3: 10, 4: 10, 5: 10}, window_s=0.004, percentile=100.0,
+                    margin_ms=0, step_ms=100, lead_ms=0, initial_ms=10)
+    assert got == [[10, 50, 2]] * 4 + [[50, 10, 6]]
+
+
+def test_adaptive_start_without_a_nominal_delay_is_five_margins() -> None:
+    buf = PlayoutBuffer(PlayoutConfig(mode="adaptive"), dt=0.001, history=4000)
+    assert buf.tv(0) == 100
+
+
+def test_nothing_due_has_arrived_so_nothing_is_used() -> None:
+    """T_v = 2: sample 1 arrives early, sample 0 never; at tick 2 (sample 0's turn) no
+    sample is due, so none is used, not the newer sample 1."""
+    buf = PlayoutBuffer(PlayoutConfig(mode="fixed", delay_ms=2), dt=0.001, history=50)
+    buf.offer(1, 1, _sample(1))
+    assert buf.release(1) is None
+    assert buf.release(2) is None
+    assert buf.release(3).k == 1
+
+
 def test_replica_delay_follows_the_announcement() -> None:
     assert replica_delay(None, 10, 7) == 7
     assert replica_delay([3, 9, 10], 9, 7) == 3

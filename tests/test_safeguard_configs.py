@@ -81,6 +81,7 @@ def test_safety_gains_are_one_non_negative_number_per_joint(key: str) -> None:
 
 
 def test_safety_torque_bound_must_be_positive() -> None:
+    assert SafetyConfig(tau_max=(0.5, 0.25)).tau_max == (0.5, 0.25)  # small, but > 0
     with pytest.raises(ValueError) as err:
         SafetyConfig(tau_max=(1.0, 0.0))
     assert str(err.value) == "tau_max must be > 0 per joint, got [1.0, 0.0]"
