@@ -243,6 +243,25 @@ def test_nothing_due_has_arrived_so_nothing_is_used() -> None:
     assert buf.release(3).k == 1
 
 
+def test_when_t_v_falls_the_newest_skipped_sample_is_used() -> None:
+    """Samples 1 and 3 arrive early (ages 8 and 11); the first age makes T_v fall from 20
+    to 10 at tick 20 (decided at 9, 10 + 1 ticks ahead). At tick 20 the target is sample
+    10, lost: the newest earlier sample that arrived is 3, although ticks 0..9 were
+    never a target while T_v was 20."""
+    cfg = PlayoutConfig(mode="adaptive", window_s=0.004, margin_ms=2, step_ms=50,
+                        lead_ms=10, initial_ms=25, percentile=90.0, max_ms=80)
+    buf = PlayoutBuffer(cfg, dt=0.001, history=20)
+    used = {}
+    for k in range(23):
+        for s in {9: [1], 14: [3]}.get(k, []):
+            buf.offer(k, s, _sample(s))
+        got = buf.release(k)
+        used[k] = None if got is None else got.k
+    assert buf.announcement() == [20, 10, 20]
+    assert all(used[k] is None for k in range(20))
+    assert [used[20], used[21], used[22]] == [3, 3, 3]
+
+
 def test_replica_delay_follows_the_announcement() -> None:
     assert replica_delay(None, 10, 7) == 7
     assert replica_delay([3, 9, 10], 9, 7) == 3

@@ -157,6 +157,7 @@ class PlayoutBuffer:
         if target < 0:
             return None
         slots, slot_k, size = self._slots, self._slot_k, self.size
+        last = self._last_target
         self._last_target = target
         slot = target % size
         if slot_k[slot] == target:
@@ -164,6 +165,11 @@ class PlayoutBuffer:
             return slots[slot]
         # not here (late or lost): the newest earlier sample that did arrive
         late = self._late_best
+        if target - last > 1:  # T_v fell: the ticks skipped over were never a target
+            for t in range(target - 1, max(last, self.used_k, late, target - size), -1):
+                if slot_k[t % size] == t:
+                    late = self._late_best = t
+                    break
         if self.used_k < late <= target:
             self.used_k = late
         used = self.used_k
