@@ -262,6 +262,31 @@ def test_when_t_v_falls_the_newest_skipped_sample_is_used() -> None:
     assert [used[20], used[21], used[22]] == [3, 3, 3]
 
 
+def _gaps(tv: int, history: int, arrivals: dict[int, int], releases: list[int]) -> list:
+    """Fixed playout released only at the given ticks (a caller that skipped ticks):
+    the target jumps, and the ticks skipped over are searched like any gap."""
+    buf = PlayoutBuffer(PlayoutConfig(mode="fixed", delay_ms=tv), dt=0.001, history=history)
+    out = []
+    for k in range(max(releases) + 1):
+        if k in arrivals:
+            buf.offer(k, arrivals[k], _sample(arrivals[k]))
+        if k in releases:
+            got = buf.release(k)
+            out.append(None if got is None else got.k)
+    return out
+
+
+def test_a_target_jump_uses_the_newest_due_sample_of_the_ticks_skipped() -> None:
+    # target 2 lost, tick 1 skipped over: sample 1 (not 0, not the early sample 3)
+    assert _gaps(1, 20, {0: 0, 1: 1, 3: 3}, [0, 1, 3]) == [None, 0, 1]
+    # target 4 and 3 lost, ticks 1..3 skipped over: sample 2, the newest that arrived
+    assert _gaps(1, 20, {0: 0, 1: 1, 2: 2}, [0, 1, 5]) == [None, 0, 2]
+    # the first release at target 2: samples 0..1 were never a target; 1 is due
+    assert _gaps(0, 20, {0: 0, 1: 1}, [2]) == [1]
+    # a sample older than the history is not used, even if its slot still holds it
+    assert _gaps(0, 4, {0: 0}, [7]) == [None]
+
+
 def test_replica_delay_follows_the_announcement() -> None:
     assert replica_delay(None, 10, 7) == 7
     assert replica_delay([3, 9, 10], 9, 7) == 3
