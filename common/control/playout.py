@@ -157,6 +157,7 @@ class PlayoutBuffer:
         if target < 0:
             return None
         slots, slot_k, size = self._slots, self._slot_k, self.size
+        last = self._last_target
         self._last_target = target
         slot = target % size
         if slot_k[slot] == target:
@@ -164,6 +165,11 @@ class PlayoutBuffer:
             return slots[slot]
         # not here (late or lost): the newest earlier sample that did arrive
         late = self._late_best
+        if target - last > 1:  # T_v fell: the ticks skipped over were never a target
+            for t in range(target - 1, max(last, self.used_k, late, target - size), -1):
+                if slot_k[t % size] == t:
+                    late = self._late_best = t
+                    break
         if self.used_k < late <= target:
             self.used_k = late
         used = self.used_k
@@ -178,7 +184,8 @@ class PlayoutBuffer:
             hist[ages.popleft()[1]] -= 1
         if k % self._decide_every or k < self.switch_k or not ages:
             return
-        want = int(len(ages) * self.cfg.percentile / 100.0)
+        # the 0-based rank of the percentile among the recent ages (100: the oldest one)
+        want = min(int(len(ages) * self.cfg.percentile / 100.0), len(ages) - 1)
         acc, pct = 0, 0
         for a, c in enumerate(hist):
             acc += c
