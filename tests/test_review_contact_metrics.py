@@ -64,11 +64,12 @@ def build(metadata=None, contact_flags=CONTACT, tau_op_after=(-1.0, 0.0), moving
 def test_contact_series_interpolates_and_takes_the_flag_of_the_next_sample() -> None:
     # messages at 0, 1, 2 s; the run's ticks every 0.5 s from -0.5 s
     msgs = contact_msgs([False, True, False], t=[0.0, 1.0, 2.0],
-                        penetration=[0.0, 0.01, 0.0])
+                        penetration=[0.03, 0.01, 0.02])
     t = np.array([-0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 2.5])
     r = run(side(t), side(t, extra_topics={contact.CONTACT_TOPIC: msgs}))
     cs = contact.contact_series(r)
-    assert cs["penetration"] == pytest.approx([0.0, 0.0, 0.005, 0.01, 0.005, 0.0, 0.0])
+    # linear between samples, 0 outside them
+    assert cs["penetration"] == pytest.approx([0.0, 0.03, 0.02, 0.01, 0.015, 0.02, 0.0])
     # the flag of the first message at or after each tick (the last one after the end)
     assert cs["in_contact"].tolist() == [False, False, True, True, False, False, False]
     assert cs["fx"].tolist() == [0.0] * 7  # absent fields read as 0
@@ -96,7 +97,7 @@ def test_static_mask_needs_every_signal_below_its_bound(role: str, name: str,
     t = np.arange(4) * 0.1
     x = np.zeros((4, 2))
     x[0] = (0.6 * limit * 0.999, 0.8 * limit * 0.999)
-    x[1] = (0.6 * limit, 0.8 * limit)
+    x[1] = (limit, 0.0)
     x[2] = (np.nan, 0.0)
     sides = {"master": side(t), "slave": side(t)}
     sides[role].series[name] = x

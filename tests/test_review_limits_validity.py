@@ -30,16 +30,18 @@ def test_limits_count_saturated_and_speeding_ticks() -> None:
            [0.0, -10.5],    # saturated (joint 2)
            [5.0, 0.0],      # qd 3.5 > 3 and the torque speeds it up: speed limited
            [-5.0, 0.0],     # qd 3.5 but the torque slows it: not limited
-           [0.0, 0.0]]      # qd -3.5 with no torque: not limited
-    qd = [[0, 0], [0, 0], [0, 0], [3.5, 0], [3.5, 0], [0, -3.5]]
+           [0.0, 0.0]]      # qd -3.5 and 3.5 with no torque: not limited
+    qd = [[0, 0], [0, 0], [0, 0], [3.5, 0], [3.5, 0], [-3.5, 3.5]]
     master = side(T, metadata=PAPER, tau_cmd=tau, qd=qd)
-    slave = side(T, tau_cmd=np.zeros((6, 2)), qd=[[0, 0]] * 5 + [[0, -3.0]])
+    # the slave at exactly qd_max, pushed further: not above the limit, not limited
+    slave = side(T, tau_cmd=[[0, 0]] * 4 + [[1.0, 0.0], [0.0, -1.0]],
+                 qd=[[0, 0]] * 4 + [[3.0, 0.0], [0.0, -3.0]])
     got = limits.limits_metrics(run(master, slave), (0.0, 1.0))["limits"]
     assert got["master"] == {"tau_cmd_abs_max": [20.5, 10.5], "qd_abs_max": [3.5, 3.5],
                              "tau_saturated_ticks": 2, "speed_limited_ticks": 1}
     assert got["slave"]["tau_saturated_ticks"] == 0
     assert got["slave"]["speed_limited_ticks"] == 0
-    assert got["slave"]["qd_abs_max"] == [0.0, 3.0]
+    assert got["slave"]["qd_abs_max"] == [3.0, 3.0]
     assert got["active"] is True
 
 
@@ -63,6 +65,9 @@ def test_limits_only_in_the_window_and_inactive_when_nothing_acts() -> None:
     edge = limits.limits_metrics(run(master, side(T)), (0.0 + 5e-10, 0.5))["limits"]
     assert edge["master"]["tau_saturated_ticks"] == 1  # t = 0 within a nanosecond
     assert edge["active"] is True
+    last = side(T, metadata=PAPER, tau_cmd=[[0.0, 0.0]] * 5 + [[25.0, 0.0]])
+    edge = limits.limits_metrics(run(last, side(T)), (0.0, 0.5 - 5e-10))["limits"]
+    assert edge["master"]["tau_saturated_ticks"] == 1  # t = 0.5 within a nanosecond
 
 
 def test_limits_speed_alone_makes_them_active() -> None:

@@ -73,16 +73,18 @@ def test_loop_summary_of_no_ticks() -> None:
 
 
 def test_rx_summary_counts_losses_up_to_the_newest_accepted() -> None:
-    # peer sent 0..9; arrivals: 0 ok, 2 ok, 2 duplicate, 1 stale (late but intact),
-    # 4 corrupt (not intact), 5 ok, 9 too_old (beyond the newest accepted: not counted)
-    rx = rx_table(t=[0, 1, 2, 3, 4, 5, 6], seq=[0, 2, 2, 1, 4, 5, 9],
-                  accepted=[True, True, False, False, False, True, False],
-                  reason=["", "", "duplicate", "stale", "corrupt", "", "too_old"])
+    # peer sent 0..9; arrivals: 0 ok, 2 ok, 2 duplicate, 3 duplicate (its first copy
+    # never came: still intact), 1 stale (late but intact), 4 corrupt (not intact),
+    # 5 ok, 9 too_old (beyond the newest accepted: not counted)
+    rx = rx_table(t=[0, 1, 2, 3, 4, 5, 6, 7], seq=[0, 2, 2, 3, 1, 4, 5, 9],
+                  accepted=[True, True, False, False, False, False, True, False],
+                  reason=["", "", "duplicate", "duplicate", "stale", "corrupt", "",
+                          "too_old"])
     got = network.rx_summary(rx, peer_sent=10)
-    # newest accepted 5; intact in 0..5: {0, 1, 2, 5}; lost: 3 and 4
-    assert got == {"sent": 10, "received": 7, "rejected": 4,
-                   "rejected_by": {"corrupt": 1, "duplicate": 1, "stale": 1, "too_old": 1},
-                   "lost": 2}
+    # newest accepted 5; intact in 0..5, each once: {0, 1, 2, 3, 5}; lost: 4
+    assert got == {"sent": 10, "received": 8, "rejected": 5,
+                   "rejected_by": {"corrupt": 1, "duplicate": 2, "stale": 1, "too_old": 1},
+                   "lost": 1}
 
 
 def test_rx_summary_with_nothing_accepted() -> None:
@@ -122,7 +124,12 @@ def _networked_run(path: Path | str = "no-such-run-folder"):
                     reason=["", "", ""], delay_s=[0.2, 0.4, 0.6])
     master = side(t, tables={"/master/rx": m_rx, "/master/loop": loop_rows(
         t, np.arange(10) * 10.0, [k == 7 for k in range(10)])})
-    slave = side(t, tables={"/slave/rx": s_rx})
+    # the slave ticks half a tick off the master (-0.05 .. 1.05 s) and logged its loop
+    # only before the windows below
+    t_slave = np.arange(12) * 0.1 - 0.05
+    slave = side(t_slave, tables={"/slave/rx": s_rx,
+                                  "/slave/loop": loop_rows([0.0, 0.05], [5.0, 5.0],
+                                                           [True, True])})
     return run(master, slave, path)
 
 
@@ -137,8 +144,9 @@ def test_network_metrics_per_direction_and_role() -> None:
     assert set(got["loop"]) == {"master"}
     assert got["loop"]["master"]["missed_ticks"] == 1
     assert got["loop"]["master"]["lateness_max_us"] == 70.0
-    # sent: ticks of the peer in the window (0.2 .. 0.7: 6 of them)
-    assert got["messages"]["master"]["sent"] == 6
+    # sent: ticks of the peer in the window: the slave's 0.15 .. 0.75 (7), the
+    # master's 0.2 .. 0.7 (6)
+    assert got["messages"]["master"]["sent"] == 7
     assert got["messages"]["slave"]["sent"] == 6
     assert got["messages"]["master"]["rejected_by"] == {"corrupt": 1}
     assert got["messages"]["master"]["lost"] == 0
@@ -149,7 +157,9 @@ def test_network_metrics_per_direction_and_role() -> None:
 
 def test_network_metrics_counts_the_sent_ticks_on_the_window_bounds() -> None:
     got = network.network_metrics(_networked_run(), (0.2, 0.7))
-    assert got["messages"]["master"]["sent"] == 6  # 0.2 and 0.7 included
+    assert got["messages"]["slave"]["sent"] == 6  # the master's 0.2 and 0.7 included
+    got = network.network_metrics(_networked_run(), (0.15, 0.75))
+    assert got["messages"]["master"]["sent"] == 7  # the slave's 0.15 and 0.75 included
 
 
 def test_lockstep_runs_get_no_network_metrics() -> None:

@@ -55,7 +55,7 @@ def test_safe_mode_spans_detection_and_slave_excursion() -> None:
     q[6:] = [3.0, 4.0]
     slave_topics = {"/slave/safety": msgs(
         {"t": 0.2, "mode": "safe", "silence_ms": 120.0, "q": [0.0, 0.0]},
-        {"t": 0.5, "mode": "normal"},
+        {"t": 0.5000004, "mode": "normal"},  # reported to the microsecond: 0.5
         {"t": 0.8, "mode": "safe", "silence_ms": 250.0, "q": [3.0, 4.0]})}
     master_topics = {"/master/safety": msgs({"t": 0.3, "mode": "safe", "silence_ms": 90.0})}
     got = safeguards.safeguard_metrics(_run(master_topics, slave_topics, q_slave=q),
@@ -96,6 +96,22 @@ def test_a_span_between_ticks_adds_no_excursion() -> None:
                                           {"t": 0.29, "mode": "normal"})}
     got = safeguards.safeguard_metrics(_run({}, slave_topics), (0.0, 1.0))
     assert got["safe_mode"]["slave"]["slave_excursion_max"] == 0.0
+    # ... and the spans after it still count: held at 0, moved 1 rad at 0.6 s
+    q = np.zeros((11, 2))
+    q[6] = [0.0, 1.0]
+    slave_topics["/slave/safety"] += msgs({"t": 0.5, "mode": "safe", "silence_ms": 1.0},
+                                          {"t": 0.7, "mode": "normal"})
+    got = safeguards.safeguard_metrics(_run({}, slave_topics, q_slave=q), (0.0, 1.0))
+    assert got["safe_mode"]["slave"]["slave_excursion_max"] == pytest.approx(1.0)
+
+
+def test_a_run_without_ticks_ends_an_open_span_at_zero() -> None:
+    t = np.zeros(0)
+    slave = side(t, extra_topics={"/slave/safety": msgs(
+        {"t": -0.5, "mode": "safe", "silence_ms": 1.0})})
+    got = safeguards.safeguard_metrics(run(side(t), slave), (-1.0, 1.0))
+    assert got["safe_mode"]["slave"]["intervals"] == [[-0.5, 0.0]]
+    assert got["tau_cmd_abs_max"] == {"master": [], "slave": []}
 
 
 def test_guard_time_horizon_and_commanded_torque() -> None:
@@ -146,11 +162,14 @@ def test_playout_from_the_summary_or_the_last_playout_message() -> None:
 
 def test_lockstep_delays_from_the_channel_decisions() -> None:
     # one decision per tick of dt = 0.1 s, in ticks; -1: never delivered (left out)
-    master_topics = {"/master/safeguards": msgs({"delays_ticks": [5, 5, 6, -1, 7, 9]})}
+    master_topics = {"/master/safeguards": msgs({"delays_ticks": [5, 0, 6, -1, 7, 9]})}
     got = safeguards.safeguard_metrics(_run(master_topics, {}), (0.1, 0.4 + 5e-10))
-    # ticks 0.1 .. 0.4: 5, 6, (-1), 7 -> delays 0.5, 0.6, 0.7 s; the master receives s2m
+    # ticks 0.1 .. 0.4: 0, 6, (-1), 7 -> delays 0, 0.6, 0.7 s; the master receives s2m
     d = got["delay_s2m"]
-    assert d["n"] == 3 and d["max"] == pytest.approx(0.7) and d["mean"] == pytest.approx(0.6)
+    assert d["n"] == 3 and d["max"] == pytest.approx(0.7)
+    assert d["mean"] == pytest.approx(1.3 / 3)
+    d = safeguards.safeguard_metrics(_run(master_topics, {}), (0.1 + 5e-10, 0.4))["delay_s2m"]
+    assert d["n"] == 3  # both ends within a nanosecond
     assert "delay_m2s" not in got
 
 
