@@ -35,3 +35,13 @@ def side(t: np.ndarray, joints: int = 2, metadata: dict[str, str] | None = None,
 def run(master: SideData, slave: SideData, path: Path | str = "no-such-run-folder") -> RunData:
     """A run of two sides on the same time base (the lock-step case: no interpolation)."""
     return RunData(Path(path), master, slave, dict(slave.series), [])
+
+
+def bound_at(tick: float, end: str) -> float:
+    """A window bound one nanosecond beyond ``tick`` whose tolerance (the metric groups
+    take ticks within 1e-9 s of a bound) reaches exactly ``tick``: the start
+    ``tick + 1e-9`` (``end="lo"``) or the end ``tick - 1e-9`` (``end="hi"``)."""
+    bound = tick + 1e-9 if end == "lo" else tick - 1e-9
+    reach = bound - 1e-9 if end == "lo" else bound + 1e-9
+    assert reach == tick, f"{tick!r}: pick a tick the tolerance reaches exactly"
+    return bound
