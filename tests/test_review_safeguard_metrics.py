@@ -46,15 +46,16 @@ def test_nothing_without_safeguard_topics() -> None:
 
 
 def test_safe_mode_spans_detection_and_slave_excursion() -> None:
-    # the slave enters safe mode at 0.2 s held at q = (0, 0) (from the message) and
-    # drifts to (0.3, 0.4) at 0.4 s (distance 0.5), then leaves at 0.5 s; it moves to
-    # (3, 4) (distance 5) after leaving, which must not count
+    # the slave enters safe mode at 0.2 s held at q = (0.3, 0) (from the message, not
+    # where the log has it on that tick) and drifts to (0.3, 0.4) at 0.4 s (distance
+    # 0.4; 0.3 back at rest on ticks 2 and 5), then leaves at 0.5 s; it moves to (3, 4)
+    # after leaving, which must not count
     q = np.zeros((11, 2))
     q[3] = [0.3, 0.0]
     q[4] = [0.3, 0.4]
     q[6:] = [3.0, 4.0]
     slave_topics = {"/slave/safety": msgs(
-        {"t": 0.2, "mode": "safe", "silence_ms": 120.0, "q": [0.0, 0.0]},
+        {"t": 0.2, "mode": "safe", "silence_ms": 120.0, "q": [0.3, 0.0]},
         {"t": 0.5000004, "mode": "normal"},  # reported to the microsecond: 0.5
         {"t": 0.8, "mode": "safe", "silence_ms": 250.0, "q": [3.0, 4.0]})}
     master_topics = {"/master/safety": msgs({"t": 0.3, "mode": "safe", "silence_ms": 90.0})}
@@ -63,7 +64,7 @@ def test_safe_mode_spans_detection_and_slave_excursion() -> None:
     sm = got["safe_mode"]
     assert sm["slave"]["intervals"] == [[0.2, 0.5], [0.8, 1.0]]  # open span: run's end
     assert sm["slave"]["detect_ms_max"] == 250.0
-    assert sm["slave"]["slave_excursion_max"] == pytest.approx(0.5)
+    assert sm["slave"]["slave_excursion_max"] == pytest.approx(0.4)
     assert sm["master"] == {"intervals": [[0.3, 1.0]], "detect_ms_max": 90.0,
                             "slave_excursion_max": None}
 
@@ -147,7 +148,8 @@ def test_playout_from_the_summary_or_the_last_playout_message() -> None:
     master_topics = {"/master/safeguards": msgs({"playout_mode": "fixed", "t_v_ms": 600.0,
                                                  "late_for_playout": 4})}
     slave_topics = {"/slave/playout": msgs(
-        {"mode": "adaptive", "t_v_ms": 510.0, "late_for_playout": 1},
+        {"mode": "fixed", "t_v_ms": 500.0, "late_for_playout": 0},
+        {"mode": "fixed", "t_v_ms": 510.0, "late_for_playout": 1},
         {"mode": "adaptive", "t_v_ms": 530.0, "late_for_playout": 2})}
     got = safeguards.safeguard_metrics(_run(master_topics, slave_topics), (0.0, 1.0))
     assert got["playout"]["master"] == {"mode": "fixed", "t_v_ms": 600.0,
