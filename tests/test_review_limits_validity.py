@@ -68,6 +68,8 @@ def test_limits_only_in_the_window_and_inactive_when_nothing_acts() -> None:
     last = side(T, metadata=PAPER, tau_cmd=[[0.0, 0.0]] * 5 + [[25.0, 0.0]])
     edge = limits.limits_metrics(run(last, side(T)), (0.0, 0.5 - 5e-10))["limits"]
     assert edge["master"]["tau_saturated_ticks"] == 1  # t = 0.5 within a nanosecond
+    before = limits.limits_metrics(run(last, side(T)), (0.0, 0.3))["limits"]
+    assert before["master"]["tau_saturated_ticks"] == 0  # t = 0.5 is after the window
 
 
 def test_limits_speed_alone_makes_them_active() -> None:

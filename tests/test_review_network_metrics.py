@@ -74,17 +74,17 @@ def test_loop_summary_of_no_ticks() -> None:
 
 def test_rx_summary_counts_losses_up_to_the_newest_accepted() -> None:
     # peer sent 0..9; arrivals: 0 ok, 2 ok, 2 duplicate, 3 duplicate (its first copy
-    # never came: still intact), 1 stale (late but intact), 4 corrupt (not intact),
-    # 5 ok, 9 too_old (beyond the newest accepted: not counted)
-    rx = rx_table(t=[0, 1, 2, 3, 4, 5, 6, 7], seq=[0, 2, 2, 3, 1, 4, 5, 9],
-                  accepted=[True, True, False, False, False, False, True, False],
+    # never came: still intact), 1 stale (late but intact), 4 and 5 corrupt (not
+    # intact), 6 ok, 9 too_old (beyond the newest accepted: not counted)
+    rx = rx_table(t=range(9), seq=[0, 2, 2, 3, 1, 4, 6, 9, 5],
+                  accepted=[True, True, False, False, False, False, True, False, False],
                   reason=["", "", "duplicate", "duplicate", "stale", "corrupt", "",
-                          "too_old"])
+                          "too_old", "corrupt"])
     got = network.rx_summary(rx, peer_sent=10)
-    # newest accepted 5; intact in 0..5, each once: {0, 1, 2, 3, 5}; lost: 4
-    assert got == {"sent": 10, "received": 8, "rejected": 5,
-                   "rejected_by": {"corrupt": 1, "duplicate": 2, "stale": 1, "too_old": 1},
-                   "lost": 1}
+    # newest accepted 6; intact in 0..6, each once: {0, 1, 2, 3, 6}; lost: 4 and 5
+    assert got == {"sent": 10, "received": 9, "rejected": 6,
+                   "rejected_by": {"corrupt": 2, "duplicate": 2, "stale": 1, "too_old": 1},
+                   "lost": 2}
 
 
 def test_rx_summary_with_nothing_accepted() -> None:
