@@ -106,6 +106,15 @@ def test_static_mask_needs_every_signal_below_its_bound(role: str, name: str,
     assert mask.tolist() == [True, False, True, False]
 
 
+def test_settled_compares_each_prediction_with_the_peer_signal() -> None:
+    # r and the peer's rhat equal and large: the prediction has settled (r - rhat = 0)
+    t = np.arange(2) * 0.1
+    big = np.full((2, 2), 1.0)
+    master, slave = side(t, r=big, rhat=2 * big), side(t, r=2 * big, rhat=big)
+    mask = contact.static_contact_mask(run(master, slave), np.array([True, True]))
+    assert mask.tolist() == [True, True]
+
+
 def test_bounds_are_the_documented_ones() -> None:
     assert (contact.STILL_VEL, contact.STILL_ACC, contact.SETTLED_PRED,
             contact.MIN_STATIC_S) == (0.002, 0.01, 0.002, 1.0)

@@ -24,7 +24,9 @@ T = np.arange(4) * DT
 # speeding); joint 2 torque -1 at speed 1
 TAU = [[1.0, -1.0], [2.0, -1.0], [np.nan, -1.0], [0.0, 0.0]]
 QD = [[1.0, 1.0], [1.0, 1.0], [3.0, 1.0], [3.0, 1.0]]
-Q_MASTER = [[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.3, 0.0]]
+# the master off the slave by (0.1 k, 0.1 k) on tick k; the slave at rest at (1, 1)
+Q_SLAVE = [[1.0, 1.0]] * 4
+Q_MASTER = [[1.0 + 0.1 * k, 1.0 + 0.1 * k] for k in range(4)]
 DAMPING = [0.5, 0.2]
 # flow per tick: joint 1 (1+1)/2 0.1 = 0.1, (1+3)/2 0.1 = 0.2, 0.3; joint 2 0.1 each.
 # work tau dq, cumulative from t = 0: joint 1 0, 0.1, 0.5, 0.5; joint 2 0, -0.1, -0.2, -0.3
@@ -44,7 +46,7 @@ def build(kind: str, config: dict | None = None, master_diag=None, slave_diag=No
     m_topics = {"/master/scheme": scheme_msgs(master_diag)} if master_diag else {}
     s_topics = {"/slave/scheme": scheme_msgs(slave_diag)} if slave_diag else {}
     master = side(T, metadata=meta, extra_topics=m_topics, tau_cmd=TAU, qd=QD, q=Q_MASTER)
-    slave = side(T, extra_topics=s_topics, tau_cmd=TAU, qd=QD)
+    slave = side(T, extra_topics=s_topics, tau_cmd=TAU, qd=QD, q=Q_SLAVE)
     return run(master, slave)
 
 
@@ -60,17 +62,20 @@ def test_the_tick_of_a_run() -> None:
     assert schemes._dt(build("wave")) == pytest.approx(DT)
     one = run(side(np.array([0.0])), side(np.array([0.0])))
     assert schemes._dt(one) == 0.001
+    two = run(side(np.array([0.0, 0.25])), side(np.array([0.0, 0.25])))
+    assert schemes._dt(two) == 0.25
 
 
 def test_applied_torque_clips_zeroes_nan_and_cuts_speeding() -> None:
     tau_max, qd_max = np.array([20.0, 10.0]), np.array([3.0, 3.0])
-    tau = np.array([[np.nan, 12.0], [-25.0, 5.0], [5.0, -5.0], [5.0, 0.0]])
-    qd = np.array([[0.0, 0.0], [0.0, 3.5], [3.0, -3.5], [-3.5, 3.5]])
+    tau = np.array([[np.nan, 12.0], [-25.0, 0.5], [5.0, -0.5], [0.5, 0.0], [-1.0, -0.5]])
+    qd = np.array([[0.0, 0.0], [0.0, 3.5], [3.0, -3.5], [-3.5, 3.5], [-3.0, 3.5]])
     got = schemes.applied_torque(tau, qd, tau_max, qd_max)
     assert got.tolist() == [[0.0, 10.0],     # NaN -> 0; 12 clipped to 10
-                            [-20.0, 0.0],    # -25 clipped; 5 would speed up qd 3.5 > 3
-                            [5.0, 0.0],      # qd 3 is not above the limit; -5 at -3.5 cut
-                            [5.0, 0.0]]      # 5 slows -3.5; 0 at 3.5 stays 0
+                            [-20.0, 0.0],    # -25 clipped; 0.5 would speed up qd 3.5 > 3
+                            [5.0, 0.0],      # qd 3 is not above the limit; -0.5 at -3.5 cut
+                            [0.5, 0.0],      # 0.5 slows -3.5; 0 at 3.5 stays 0
+                            [-1.0, -0.5]]    # qd -3 is not beyond -3; -0.5 slows 3.5
 
 
 def test_applied_work_tick_by_tick() -> None:
@@ -121,6 +126,21 @@ def test_applied_energy_series_needs_an_energy_scheme_its_limits_and_damping() -
     assert got["two-port"] == pytest.approx(got["total"])
 
 
+def test_applied_energy_takes_out_the_arm_models_gravity(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # an arm from a URDF: the scenario's model gives g(q) = (1, 0) (a stand-in model);
+    # joint 1's torque counted on each arm is tau - 1: work (0) 0.1, (1) 0.2, (-1) 0.3
+    from types import SimpleNamespace
+
+    model = SimpleNamespace(gravity=lambda q: np.array([1.0, 0.0]))
+    sc = SimpleNamespace(limits=SimpleNamespace(tau_max=(20.0, 10.0), qd_max=(3.0, 3.0)),
+                         arm_model=model)
+    monkeypatch.setattr(schemes, "run_scenario", lambda metadata: sc)
+    got = schemes.applied_energy_series(build("wave"))
+    assert got["total"][:, 0] == pytest.approx([0.0, 0.0, -0.4, 0.2])  # both arms
+    assert got["total"][:, 1] == pytest.approx([0.0, 0.2, 0.4, 0.6])  # g_2 = 0
+
+
 def test_pd_applied_margin() -> None:
     # V = Kp (q_m - q_s)^2 / 2 with Kp = (10, 0): 0, 0.05, 0.2, 0.45; applied work of
     # both arms, both joints: 2 (0.1 - 0.1, 0.5 - 0.2, 0.5 - 0.3) = 0, 0, 0.6, 0.4
@@ -162,11 +182,12 @@ def test_wave_channel_energy_needs_both_ports() -> None:
 
 
 def test_tdpa_observers_dissipation_and_pc_activity() -> None:
+    # dissipated (cumulative): master 0, 0.2, 0.5, 0.6; slave 0.02, 0.07, 0.12, 0.17
     master = [{"observer_energy_0": w0, "observer_energy_1": 1.0, "dissipated": d,
                "pc_active": a}
-              for w0, d, a in ((0.5, 0.0, 0), (0.2, 0.1, 1), (0.4, 0.3, 1), (0.9, 0.3, 0))]
-    slave = [{"observer_energy_0": 1.0, "observer_energy_1": w1, "dissipated": 0.05 * k,
-              "pc_active": 0}
+              for w0, d, a in ((0.5, 0.0, 0), (0.2, 0.2, 1), (0.4, 0.5, 1), (0.9, 0.6, 0))]
+    slave = [{"observer_energy_0": 1.0, "observer_energy_1": w1,
+              "dissipated": 0.02 + 0.05 * k, "pc_active": 0}
              for k, w1 in enumerate((0.3, 0.25, 0.6, 0.7))]
     r = build("tdpa", master_diag=master, slave_diag=slave)
     series = schemes.energy_series(r)
@@ -175,16 +196,18 @@ def test_tdpa_observers_dissipation_and_pc_activity() -> None:
     got = schemes.scheme_metrics(r, (0.0, 0.3))
     assert got["tdpa_observer_energy_min"] == pytest.approx(0.2)
     # dissipated: value at the window's end less the value at its start (0 before it)
-    assert got["tdpa_dissipated"] == pytest.approx(0.3 + 0.15)
+    assert got["tdpa_dissipated"] == pytest.approx(0.6 + (0.17 - 0.02))
     assert got["tdpa_pc_active_frac"] == pytest.approx(2 / 8)
     late = schemes.scheme_metrics(r, (0.2, 0.3))
     assert late["tdpa_observer_energy_min"] == pytest.approx(0.4)
-    assert late["tdpa_dissipated"] == pytest.approx((0.3 - 0.3) + (0.15 - 0.1))
+    assert late["tdpa_dissipated"] == pytest.approx((0.6 - 0.5) + (0.17 - 0.12))
     assert late["tdpa_pc_active_frac"] == pytest.approx(1 / 4)
     edge = schemes.scheme_metrics(r, (0.1 + 5e-10, 0.3))
     assert edge["tdpa_pc_active_frac"] == pytest.approx(2 / 6)  # 0.1 within a nanosecond
+    early = schemes.scheme_metrics(r, (0.0, 0.2))
+    assert early["tdpa_pc_active_frac"] == pytest.approx(2 / 6)  # 0.3 is after it
     before = schemes.scheme_metrics(r, (-0.1, 0.3))
-    assert before["tdpa_dissipated"] == pytest.approx(0.45)  # nothing before the log
+    assert before["tdpa_dissipated"] == pytest.approx(0.6 + 0.17)  # none before the log
     # applied: the smallest over joints and ticks of both arms' two-port (joint 1 at end)
     assert got["tdpa_applied_energy_min"] == pytest.approx(-2.2)
     assert got["tdpa_applied_total_energy_min"] == pytest.approx(-1.0)
@@ -253,13 +276,14 @@ def test_transparency_against_a_reference_run() -> None:
     # four and by (0, 0.1) on another; the master's by 1 everywhere; torques equal
     ref = build("paper")
     r = build("paper")
-    r.slave["q"] = np.array([[0.3, 0.4], [0.0, 0.0], [0.0, 0.1], [0.0, 0.0]])
-    r.master.series["q"] = np.array(Q_MASTER) + [1.0, 0.0]
+    r.slave["q"] = ref.slave["q"] + [[0.3, 0.4], [0.0, 0.0], [0.0, 0.1], [0.0, 0.0]]
+    r.master.series["q"] = ref.master.series["q"] + [1.0, 0.0]
     got = schemes.transparency(r, ref, (0.0, 1.0))
     assert got["samples"] == 4
     assert got["slave_q_max"] == pytest.approx(0.5)
     assert got["slave_q_rms"] == pytest.approx(math.sqrt((0.25 + 0.01) / 4))
-    assert got["master_q_rms"] == pytest.approx(1.0) and got["master_q_max"] == 1.0
+    assert got["master_q_rms"] == pytest.approx(1.0)
+    assert got["master_q_max"] == pytest.approx(1.0)
     assert got["tau_op_max"] == 0.0 and got["tau_env_rms"] == 0.0
 
 
