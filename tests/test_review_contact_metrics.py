@@ -49,14 +49,15 @@ def build(metadata=None, contact_flags=CONTACT, tau_op_after=(-1.0, 0.0), moving
     qd = np.zeros((16, 2))
     for i in moving:
         qd[i] = (0.01, 0.0)
-    q_md = np.tile([-2.0 / 14.0, -1.0 / 6.0], (16, 1))
+    q_sd = np.full((16, 2), 0.5)  # the slave's desired position; the master's is off it
+    q_md = q_sd + [-2.0 / 14.0, -1.0 / 6.0]
     pen = np.where(contact_flags, 0.001, 0.0)
     pen[8] = 0.004
     force = np.where(contact_flags, 3.0, 0.0)
     force[9] = 7.5
     master = side(T, metadata={"scenario": "paper-contact", **(metadata or {})},
                   tau_ext=tau_op, qd=qd, q_d=q_md)
-    slave = side(T, tau_ext=tau_env_s, extra_topics={
+    slave = side(T, tau_ext=tau_env_s, q_d=q_sd, extra_topics={
         contact.CONTACT_TOPIC: contact_msgs(contact_flags, penetration=pen, force=force)})
     return run(master, slave)
 
@@ -73,6 +74,7 @@ def test_contact_series_interpolates_and_takes_the_flag_of_the_next_sample() -> 
     # the flag of the first message at or after each tick (the last one after the end)
     assert cs["in_contact"].tolist() == [False, False, True, True, False, False, False]
     assert cs["fx"].tolist() == [0.0] * 7  # absent fields read as 0
+    assert set(cs) == {"in_contact", "penetration", "force", "fx", "fy"}
     assert contact.contact_series(run(side(t), side(t))) is None
 
 
@@ -191,6 +193,59 @@ def test_a_static_stretch_of_exactly_one_second_counts() -> None:
     # moving on ticks 2..9: still in contact on 10..13, 4 ticks of 0.25 s = 1.0 s
     got = contact.contact_metrics(build(moving=range(2, 10)), (-math.inf, math.inf))
     assert got["static_contact_window"] == [2.5, 3.25]
+
+
+def test_no_still_tick_at_all() -> None:
+    got = contact.contact_metrics(build(moving=range(16)), (-math.inf, math.inf))
+    assert got["static_contact_window"] is None and math.isnan(got["force_refl_err_max"])
+
+
+def test_a_small_contact_force_still_tells_pushing() -> None:
+    # ||u|| = 0.22 N m: pushing is the sign of tau_op . u, whatever the force's size
+    got = contact.contact_metrics(build(tau_env=np.array([-0.2, -0.1])),
+                                  (-math.inf, math.inf))
+    assert got["contact"]["losses_pushing"] == 1
+
+
+def test_losses_are_counted_over_every_contact() -> None:
+    # two contacts, 2..5 and 8..12: lost at tick 6 while pushing, at 13 while pulling
+    flags = np.zeros(16, dtype=bool)
+    flags[2:6] = True
+    flags[8:13] = True
+    r = build(contact_flags=flags)
+    r.master.series["tau_ext"][6] = (-1.0, 0.0)
+    r.master.series["tau_ext"][13] = (1.0, 0.0)
+    info = contact.contact_metrics(r, (-math.inf, math.inf))["contact"]
+    assert info["onsets"] == 2 and info["losses_pushing"] == 1
+
+
+def test_two_ticks_count_their_length() -> None:
+    t = np.array([0.0, 0.25])
+    r = run(side(t), side(t, extra_topics={contact.CONTACT_TOPIC: contact_msgs([True] * 2, t)}))
+    assert contact.contact_metrics(r, (-math.inf, math.inf))["contact"]["time_s"] == 0.5
+
+
+def test_no_numpy_warnings_without_force_or_contact() -> None:
+    # static contact with no force (relative errors x/0 and 0/0) and a window with no
+    # contact at all: the figures are inf / NaN, and the review prints no warnings
+    import warnings
+
+    inf = (-math.inf, math.inf)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        no_env = contact.contact_metrics(build(tau_env=np.zeros(2)), inf)
+        assert no_env["force_refl_rel_err_max"] == math.inf
+        assert no_env["force_refl_rel_err_rms"] == math.inf
+        r = build(tau_env=np.zeros(2))
+        r.master.series["tau_ext"][:] = 0.0
+        nothing = contact.contact_metrics(r, inf)
+        assert math.isnan(nothing["force_refl_rel_err_max"])
+        assert math.isnan(nothing["force_refl_rel_err_rms"])
+        assert nothing["lemma4_rel_err_max"] == math.inf  # K Lambda (q_md - q_sd) / 0
+        r.master.series["q_d"] = r.slave["q_d"].copy()
+        assert math.isnan(contact.contact_metrics(r, inf)["lemma4_rel_err_max"])  # 0 / 0
+        outside = contact.contact_metrics(build(), (3.6, 3.75))
+        assert outside["contact"]["onsets"] == 0
 
 
 def test_no_static_window_gives_nan_figures() -> None:

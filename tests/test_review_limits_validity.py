@@ -102,6 +102,10 @@ def test_a_lockstep_run_is_valid_unless_its_clocks_disagree() -> None:
     bad = {"delay_meas_err": {"m2s": {"over_tick_s": 5.0}}}
     got = validity.validity(lockstep, bad)
     assert got["valid"] is False and "delay m2s" in got["invalid_reasons"][0]
+    # the message names the run's own tick (metadata dt), not the default 1 ms
+    two_ms = run(side(T, metadata={"mode": "lockstep", "dt": "0.002"}), side(T))
+    assert "more than one tick (2 ms) wrong" in validity.validity(two_ms, bad)[
+        "invalid_reasons"][0]
 
 
 def test_missed_ticks_above_half_a_percent() -> None:
@@ -120,6 +124,8 @@ def test_delay_p99_more_than_5_ms_above_the_model() -> None:
     assert validity.model_delay_p99_s(rt, "m2s") == pytest.approx(0.5)
     ok = {"delay_m2s": {"p99": 0.5049}, "delay_s2m": {"p99": float("nan")}}
     assert validity.validity(rt, ok)["valid"] is True
+    at = {"delay_m2s": {"p99": 0.5 + validity.MAX_DELAY_EXCESS_S}}  # exactly 5 ms above
+    assert validity.validity(rt, at)["valid"] is True
     got = validity.validity(rt, {"delay_s2m": {"p99": 0.5123}})
     assert got["invalid_reasons"] == [
         "delay s2m p99 512.3 ms is more than 5 ms above the model's 500.0 ms"]
@@ -147,12 +153,59 @@ def test_model_delay_p99_of_a_jittered_link() -> None:
     assert validity.model_delay_p99_s(rt, "s2m") == pytest.approx(0.3)
 
 
+class CountingModel:
+    """A stand-in delay model: the delay of a message sent at t is t (so the samples
+    show when they were taken), plus a second copy's delay that must not count."""
+
+    def __init__(self, seed, copies=(1000.0,)) -> None:
+        self.seed = seed
+        self.copies = list(copies) if copies is not None else None
+
+    def decide(self, t: float) -> list[float]:
+        return [t, *self.copies] if self.copies is not None else []
+
+
+def _fake_link(monkeypatch: pytest.MonkeyPatch, copies=(1000.0,)) -> list[CountingModel]:
+    built: list[CountingModel] = []
+    sc = load_scenario("paper-sim")  # loaded with the real models (it builds its links)
+    monkeypatch.setattr(validity, "run_scenario", lambda metadata: sc)
+
+    def build_link(config, seed):
+        built.append(CountingModel(seed, copies))
+        return built[-1]
+
+    monkeypatch.setattr("netem.build_link", build_link)
+    return built
+
+
+def test_model_delay_samples_once_per_tick_for_at_most_200_s(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from netem import link_seeds
+
+    relay_seed = link_seeds(load_scenario("paper-sim").seed)["s2m"]  # the relay's
+    built = _fake_link(monkeypatch)
+    # a run of 200 001 ticks of 1 ms: the model is sampled at 0, 1 ms, ... 199.999 s
+    t = np.arange(200_001) * 1e-3
+    rt = run(side(t, metadata={"mode": "realtime", **PAPER}), side(t))
+    p99 = validity.model_delay_p99_s(rt, "s2m")
+    assert p99 == pytest.approx(np.percentile(np.arange(200_000) * 1e-3, 99), abs=1e-12)
+    assert built[0].seed == relay_seed
+    # a run without ticks: one sample, at t = 0
+    empty = run(side(np.zeros(0), metadata={"mode": "realtime", **PAPER}), side(np.zeros(0)))
+    assert validity.model_delay_p99_s(empty, "m2s") == 0.0
+
+
+def test_model_delay_of_a_link_that_drops_everything(monkeypatch: pytest.MonkeyPatch) -> None:
+    _fake_link(monkeypatch, copies=None)
+    assert validity.model_delay_p99_s(realtime_run(), "m2s") is None
+
+
 def test_peer_lost_and_clock_uncertainty_name_the_side() -> None:
     rt = realtime_run(master_meta={"counters": json.dumps({"peer_lost_events": 3})},
-                      slave_meta={"clock": json.dumps({"uncertainty_ns": 2_500_000})})
+                      slave_meta={"clock": json.dumps({"uncertainty_ns": 1_005_001})})
     got = validity.validity(rt, {})
     assert got["invalid_reasons"] == ["the master lost its peer 3 time(s)",
-                                      "clock-sync uncertainty 2.50 ms (> 1 ms)"]
+                                      "clock-sync uncertainty 1.01 ms (> 1 ms)"]
     fine = realtime_run(master_meta={"counters": json.dumps({"peer_lost_events": 0}),
                                      "clock": json.dumps({"uncertainty_ns": 1_000_000})},
                         slave_meta={"counters": "not json", "clock": json.dumps(
