@@ -133,6 +133,9 @@ def test_guard_time_horizon_and_commanded_torque() -> None:
                                        (0.0, 0.8))
     assert got["guard"]["master"]["active_s"] == pytest.approx(0.2)
     assert got["tau_cmd_abs_max"]["master"] == [4.0, 1.0]
+    got = safeguards.safeguard_metrics(_run(master_topics, {}, n_master=n, tau_master=tau),
+                                       (0.45, 1.0))
+    assert got["guard"]["master"]["active_s"] == pytest.approx(0.2)  # ticks 5 and 9
     empty = safeguards.safeguard_metrics(_run(master_topics, {}), (5.0, 6.0))
     assert empty["tau_cmd_abs_max"]["master"] == []
 
