@@ -58,7 +58,8 @@ def test_safe_mode_spans_detection_and_slave_excursion() -> None:
         {"t": 0.2, "mode": "safe", "silence_ms": 120.0, "q": [0.3, 0.0]},
         {"t": 0.5000004, "mode": "normal"},  # reported to the microsecond: 0.5
         {"t": 0.8, "mode": "safe", "silence_ms": 250.0, "q": [3.0, 4.0]})}
-    master_topics = {"/master/safety": msgs({"t": 0.3, "mode": "safe", "silence_ms": 90.0})}
+    master_topics = {"/master/safety": msgs({"t": 0.3000004, "mode": "safe",
+                                             "silence_ms": 90.0})}  # 0.3 to the us
     got = safeguards.safeguard_metrics(_run(master_topics, slave_topics, q_slave=q),
                                        (0.0, 1.0))
     sm = got["safe_mode"]
