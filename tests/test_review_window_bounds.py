@@ -86,8 +86,13 @@ def test_scheme_figures_at_the_bounds() -> None:
                  "pc_active": 1 if EDGES[i] else 0}) for i, t in enumerate(T)]
     meta = {"scheme": "tdpa", "scheme_config": json.dumps({"damping": [0.0, 0.0]})}
     master = side(T, metadata=meta, qd=qd, extra_topics={"/master/scheme": diag})
-    got = schemes.scheme_metrics(run(master, side(T)), (LO, HI))
+    # the master fastest on the first tick, the slave on the last
+    master.series["qd"][5] = 0.0
+    slave = side(T, qd=np.where(EDGES[:, None], [0.0, 3.0], 0.0))
+    slave.series["qd"][0] = 0.0
+    got = schemes.scheme_metrics(run(master, slave), (LO, HI))
     assert got["arm_limits"]["master"]["qd_max"] == 2.0
+    assert got["arm_limits"]["slave"]["qd_max"] == 3.0
     assert got["tdpa_observer_energy_min"] == -1.0
     assert got["tdpa_pc_active_frac"] == pytest.approx(2 / 6)
 
