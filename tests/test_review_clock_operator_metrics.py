@@ -31,9 +31,9 @@ def test_the_tick_from_the_metadata() -> None:
 
 
 def clock_msg(**over) -> dict:
-    # offsets estimated at 0.0, 0.1, 0.2, 0.3 s: errors 1, 3, 2, 5 microseconds
-    msg = {"rec_t": [0.0, 0.1, 0.2, 0.3], "offset_est_ns": [1000, 3000, 2000, 5000],
-           "offset_true_ns": [0, 0, 0, 0], "sync": True,
+    # offsets estimated at 0.0, 0.1, 0.2, 0.3 s: errors 1, 3, -2, 5 microseconds
+    msg = {"rec_t": [0.0, 0.1, 0.2, 0.3], "offset_est_ns": [6000, 8000, 3000, 10000],
+           "offset_true_ns": [5000, 5000, 5000, 5000], "sync": True,
            "filter": {"resets": 2, "n_inconsistent": 1, "n_rtt": 4, "n_deviation": 0,
                       "reply_auth": 3, "reply_replay": 1},
            "rate_est_ppm": [10.0, 12.5], "rate_true_ppm": [12.0],
@@ -133,6 +133,16 @@ def test_clock_invalid_reasons_above_one_second() -> None:
     assert clocks.clock_invalid_reasons(bad)[0].startswith(
         "delay s2m measured more than one tick (1 ms)")
     assert clocks.clock_invalid_reasons({}) == []
+    both = {"delay_meas_err": {"m2s": {"over_tick_s": 1.5}, "s2m": {"n": 3}}}
+    got = clocks.clock_invalid_reasons(both)  # s2m has no stretch figure: not a reason
+    assert len(got) == 1 and got[0].startswith("delay m2s measured")
+
+
+def test_untrusted_samples_need_the_trusted_flags() -> None:
+    msg = clock_msg()
+    del msg["trusted"]
+    got = clocks.clock_metrics(clock_run(master_msg=msg), (0.0, 1.0))
+    assert got["clock"]["master"]["untrusted_samples"] == 0
 
 
 # -- operator --------------------------------------------------------------------------
