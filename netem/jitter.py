@@ -105,9 +105,18 @@ def register_distribution(cls: type[JitterDistribution]) -> type[JitterDistribut
     return cls
 
 
+#: The largest double below 1: (2^53 - 1 + 0.5) / 2^53 rounds to 1.0 in binary64.
+_BELOW_ONE = math.nextafter(1.0, 0.0)
+
+
 def _open_uniform(gen: np.random.Generator, n: int) -> np.ndarray:
-    """Uniform samples strictly inside (0, 1), so quantile functions stay finite."""
-    return (gen.integers(0, 1 << 53, size=n, dtype=np.int64) + 0.5) * (1.0 / (1 << 53))
+    """Uniform samples strictly inside (0, 1), so quantile functions stay finite.
+
+    (k + 1/2) / 2^53 for k drawn in [0, 2^53); the top value, which rounds to 1.0, is
+    held just below 1 (the normal quantile of ``paretonormal`` is infinite at 1).
+    """
+    u = (gen.integers(0, 1 << 53, size=n, dtype=np.int64) + 0.5) * (1.0 / (1 << 53))
+    return np.minimum(u, _BELOW_ONE)
 
 
 def _pareto_quantile(q: np.ndarray) -> np.ndarray:
