@@ -229,3 +229,13 @@ def test_long_strings_use_the_current_msgpack_string_format() -> None:
     assert str8 in encode(StateMsg(kind=name, seq=0, k=0, t_ns=T0))
     assert encode(StateMsg(kind="m2s", seq=0, k=0, t_ns=T0, v=2, scheme=name,
                            x={})).count(str8) == 1
+
+
+def test_a_message_built_without_vectors_holds_zeros() -> None:
+    """The vectors a sender does not set (a version-2 message has no generator fields)
+    are zeros of the paper's 2 joints, so a receiver never reads stale numbers."""
+    msg = StateMsg(kind="m2s", seq=0, k=0, t_ns=T0)
+    for name in ("r", "q_d", "qd_d", "tau", "q", "qd"):
+        assert getattr(msg, name) == [0.0, 0.0], name
+    assert msg.r is not msg.q  # one list each
+    assert (msg.peer_delay_steps, msg.peer_seq, msg.v, msg.playout) == (-1, -1, 1, None)
