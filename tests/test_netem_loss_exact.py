@@ -104,6 +104,7 @@ def test_gilbert_elliott_starts_good_and_moves_after_the_packet() -> None:
          0.99, 0.5,    # bad: lost; 0.5 >= r: stays bad
          0.99, 0.49,   # bad: lost; 0.49 < r: back to good
          0.0, 0.5]))   # good: kept; 0.5 is not < p: stays good
+    assert model.bad is False
     assert [model.lost() for _ in range(5)] == [False, True, True, True, False]
     assert model.bad is False
 
@@ -203,6 +204,10 @@ def test_four_state_walks_every_state() -> None:
     dict(p13=0.2, p31=0.0, p32=0.5, p23=0.25),  # trapped in {2, 3}
     dict(p13=0.2, p31=0.5, p32=0.0, p23=0.0),  # p23 = 0 but state 2 unreachable
     dict(p13=0.3, p31=0.6, p32=0.4, p23=1.0, p14=0.7),
+    dict(p13=1.0),  # always into the burst, never out (p31 = 1 - p13 = 0)
+    dict(p13=1.0, p31=0.5),  # alternates 1, 3
+    dict(p13=0.2, p31=0.0, p32=0.0, p23=0.0),  # trapped in state 3, p23 irrelevant
+    dict(p13=0.0, p31=0.5, p32=0.5, p23=0.0, p14=0.3),  # the burst states unreachable
 ])
 def test_four_state_long_run_loss(cfg: dict[str, float]) -> None:
     c = FourStateConfig(**cfg)
@@ -217,6 +222,11 @@ def test_four_state_defaults_and_limits() -> None:
     assert FourStateConfig().p31 == 1.0
     FourStateConfig(p13=0.6, p14=0.4)  # leaving state 1 with probability exactly 1
     FourStateConfig(p13=0.5, p31=0.5, p32=0.5)
+    # the rounding tolerance: a sum of exactly 1 + 1e-12 still leaves the state
+    over = (1.0 + 1e-12) - 0.5
+    assert 0.5 + over == 1.0 + 1e-12
+    FourStateConfig(p13=0.5, p14=over)
+    FourStateConfig(p13=0.5, p31=0.5, p32=over)
     with pytest.raises(ConfigError) as ei:
         FourStateConfig(p13=0.6, p14=0.41)
     assert str(ei.value) == "p14: p13 + p14 must be <= 1 (leaving state 1), got 0.6 + 0.41"

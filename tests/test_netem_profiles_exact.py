@@ -89,6 +89,14 @@ def write(tmp_path: Path, text: str, name: str = "trace.csv") -> Path:
     return path
 
 
+def test_ramp_ends_exactly_at_its_end_value() -> None:
+    """From t1_s on the delay is end_ms exactly (1 ms to 9 ms: the interpolation formula
+    would give 0.009000000000000001 at t1)."""
+    p = make_profile(RampConfig(start_ms=1.0, end_ms=9.0, t0_s=1.0, t1_s=2.0))
+    assert p.delay_s(2.0) == 0.009 and p.delay_s(1.0) == 0.001
+    assert p.config == RampConfig(start_ms=1.0, end_ms=9.0, t0_s=1.0, t1_s=2.0)
+
+
 def test_trace_interpolates_and_holds_its_ends(tmp_path: Path) -> None:
     ts, ds = [0.5, 1.0, 2.5, 3.75], [100.0, 40.0, 40.0, 250.0]
     path = write(tmp_path, "time_s,delay_ms\n" + "".join(
@@ -170,6 +178,13 @@ def test_tables_name_the_key_and_the_choices(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as ei:
         profile_config_from_dict({"kind": "sinusoid", "period_s": -1.0})
     assert line(ei) == "profile.period_s: must be > 0, got -1.0"
+    with pytest.raises(ConfigError) as ei:
+        profile_config_from_dict(5, where="up.profile")
+    assert line(ei) == "up.profile: must be a table (dict), got 5"
+    bad = write(tmp_path, "time_s,delay_ms\n0,-1\n")
+    with pytest.raises(ConfigError) as ei:
+        profile_config_from_dict({"kind": "trace", "path": str(bad)})
+    assert line(ei) == f"profile.path ({str(bad)!r}): line 2: delay must be >= 0, got '-1'"
     # the kind given by the caller: the table needs none
     assert profile_config_from_dict({"delay_ms": 5.0}, kind="constant") == \
         ConstantConfig(delay_ms=5.0)
