@@ -318,6 +318,44 @@ def test_table_process_is_a_gaussian_copula(tmp_path: Path) -> None:
     assert p.sibling() == inv(phi(0.5 * x3 + math.sqrt(0.75) * 2.0))
 
 
+def test_table_copula_boundary_uses_the_normal_cdf(tmp_path: Path) -> None:
+    """x = -0.75: Phi(x) = 0.227 is below the first level's 0.25, so the draw is 10 ms
+    (an erfc(-x / sqrt 3) in place of the normal CDF would give 0.270 and 20 ms)."""
+    path = table(tmp_path, "10,0.25\n20,0.5\n40,0.25\n")
+    p = process(JitterConfig(distribution="table", path=path), [-0.75, -0.6], [])
+    assert NormalDist().cdf(-0.75) < 0.25 < NormalDist().cdf(-0.6)
+    assert [p.next(), p.next()] == [0.010, 0.020]
+
+
+def test_table_process_draws_the_tables_frequencies(tmp_path: Path) -> None:
+    path = table(tmp_path, "10,0.25\n20,0.5\n40,0.25\n")
+    p = JitterProcess(JitterConfig(distribution="table", path=path), seed=9, stream=1,
+                      sibling_stream=4)
+    values = np.array([p.next() for _ in range(4000)])
+    for level, prob in ((0.010, 0.25), (0.020, 0.5), (0.040, 0.25)):
+        share = float(np.mean(values == level))
+        assert abs(share - prob) < 4 * math.sqrt(prob * (1 - prob) / 4000), level
+    assert set(values.tolist()) == {0.010, 0.020, 0.040}
+
+
+def test_a_registered_distribution_is_selectable() -> None:
+    from netem.jitter import JitterDistribution, register_distribution
+
+    class Zero(JitterDistribution):
+        name = "test-zero"
+
+        def draw(self, gen, n):
+            return np.zeros(n)
+
+    try:
+        assert register_distribution(Zero) is Zero
+        assert JITTER_DISTRIBUTIONS["test-zero"] is Zero
+        p = JitterProcess(JitterConfig(distribution="test-zero", sigma_ms=3.0), 1, 1, 4)
+        assert p.next() == 0.0
+    finally:
+        JITTER_DISTRIBUTIONS.pop("test-zero", None)
+
+
 def test_processes_of_other_streams_differ_and_the_same_repeat() -> None:
     cfg = JitterConfig(sigma_ms=1.0)
     a = JitterProcess(cfg, 3, 1, 4)

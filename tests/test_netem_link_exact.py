@@ -332,6 +332,22 @@ def test_delay_upper_bound_edges() -> None:
             delay_upper_bound({}, 1, 1.0, dt)
 
 
+def test_delay_upper_bound_sends_at_the_run_times_from_zero() -> None:
+    """One packet every dt from t = 0 on a ramp: the bound is the last packet's delay,
+    the nominal one the delay at t = 0; a run shorter than dt still sends one packet."""
+    ramp = {"profile": {"kind": "ramp", "start_ms": 10.0, "end_ms": 20.0, "t0_s": 0.0,
+                        "t1_s": 1.0}}
+    out = delay_upper_bound(ramp, seed=2, duration_s=0.5, dt=1e-3)
+    assert out["nominal_s"] == 0.01
+    assert out["max_s"] == pytest.approx(0.010 + 0.010 * 0.499, abs=1e-15)  # k = 499
+    ranked = sorted(0.010 + 0.010 * k * 1e-3 for k in range(500))
+    assert out["p999_s"] == pytest.approx(ranked[math.ceil(0.999 * 500) - 1], abs=1e-15)
+    one = delay_upper_bound(ramp, seed=2, duration_s=0.0, dt=1e-3)
+    assert one == {"max_s": 0.01, "p999_s": 0.01, "nominal_s": 0.01}
+    step = {"profile": {"kind": "step", "times_s": [0.0, 0.5], "delays_ms": [10.0, 50.0]}}
+    assert delay_upper_bound(step, 2, 0.2, 1e-3)["nominal_s"] == 0.01
+
+
 def test_the_rank_rounds_up() -> None:
     # 1001 delivered delays: the nearest rank of p99.9 is ceil(0.999 * 1001) = 1000, the
     # second largest; round-to-nearest or floor would pick another
