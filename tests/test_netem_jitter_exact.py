@@ -367,3 +367,13 @@ def test_processes_of_other_streams_differ_and_the_same_repeat() -> None:
     d = JitterProcess(cfg, 3, 1, 5)
     d_first = [d.next() for _ in range(5)]
     assert d_first == sa and d.sibling() != JitterProcess(cfg, 3, 1, 4).sibling()
+
+
+@pytest.mark.parametrize("name", ["uniform", "normal", "pareto", "paretonormal", "table"])
+def test_each_shape_draws_a_block_of_n(name: str) -> None:
+    """A real generator: ``draw(gen, n)`` is n samples (the block the stream serves)."""
+    dist = JITTER_DISTRIBUTIONS[name]()
+    for n in (1, 7):
+        out = dist.draw(np.random.default_rng(4), n)
+        assert isinstance(out, np.ndarray) and out.shape == (n,)
+        assert np.all(np.isfinite(out))
