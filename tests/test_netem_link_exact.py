@@ -179,6 +179,21 @@ def test_in_order_release_never_decreases_in_floating_point() -> None:
     assert d1 == pytest.approx(t0 + d0 - t1, abs=1e-15)
 
 
+def test_equal_release_times_are_neither_held_nor_reordered() -> None:
+    for in_order in (True, False):
+        cfg = LinkConfig(delay_ms=10.0, jitter=JitterConfig(sigma_ms=1.0), in_order=in_order)
+        model = scripted_model(cfg, [0.0, 0.0], [], [1.0, 1.0], [False, False])
+        assert model.decide(0.5) == model.decide(0.5) == (0.01,)
+        assert model.stats["held"] == 0 and model.stats["reordered"] == 0
+
+
+def test_a_slow_link_serialises_too() -> None:
+    """4 bit/s = 0.5 byte/s: a 1-byte packet takes 2 s on the wire."""
+    model = build_link({"rate_kbps": 0.004}, seed=0)
+    assert model.decide(0.0, 1) == pytest.approx((2.0,))
+    assert model.decide(0.0, 1) == pytest.approx((4.0,))
+
+
 # -- the fast path ------------------------------------------------------------------------
 
 def test_a_plain_constant_delay_takes_the_fixed_path() -> None:
@@ -248,6 +263,8 @@ def test_link_table_lines() -> None:
         ({"loss": {"p": 3.0}}, "loss.p: must be a probability in [0, 1] (a fraction, not "
                                "percent), got 3.0"),
         ({"trace": {}}, "trace.path: is required: the CSV file with columns time_s,delay_ms"),
+        ({"profile": {"kind": "sinusoid", "period_s": 0}},
+         "profile.period_s: must be > 0, got 0.0"),
     ]
     for table, text in cases:
         with pytest.raises(ConfigError) as ei:
@@ -295,6 +312,10 @@ def test_defaults_and_to_dict(tmp_path) -> None:
     assert stepped.to_dict()["profile"] == {"kind": "step", "times_s": [0.0, 1.0],
                                             "delays_ms": [1.0, 2.0]}
     assert LinkConfig.from_dict(stepped.to_dict()) == stepped
+    as_profile = LinkConfig.from_dict({"profile": {"kind": "trace", "path": "t.csv"}},
+                                      base_dir=tmp_path)
+    assert as_profile.profile is not None
+    assert build_link(as_profile, 0).nominal_delay_s(0.5) == pytest.approx(0.0015)
     assert stepped.base_profile() is stepped.profile
 
 
