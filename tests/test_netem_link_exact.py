@@ -194,6 +194,29 @@ def test_a_slow_link_serialises_too() -> None:
     assert model.decide(0.0, 1) == pytest.approx((4.0,))
 
 
+def test_a_held_copy_is_released_with_the_previous_one_exactly() -> None:
+    cfg = LinkConfig(delay_ms=0.0, jitter=JitterConfig(sigma_ms=1.0))
+    model = scripted_model(cfg, [0.5, 0.1], [], [1.0, 1.0], [False, False])
+    assert model.decide(0.0) == (0.5,)
+    (d,) = model.decide(0.25)
+    assert 0.25 + d == 0.5 and d == 0.25  # not a step later: held to the same instant
+
+
+def test_the_model_keeps_its_config_and_seed_and_repeats_itself() -> None:
+    cfg = LinkConfig.from_dict({"delay_ms": 1.0, "loss": {"p": 0.5}, "duplicate": 0.5})
+    a, b = LinkModel(cfg, seed=7), LinkModel(cfg, seed=7)
+    assert a.config is cfg and a.seed == 7
+    runs = [[m.decide(k * 1e-3) for k in range(300)] for m in (a, b)]
+    assert runs[0] == runs[1]  # loss and duplication drawn from the seed's streams
+    assert 50 < sum(1 for d in runs[0] if not d) < 250
+    assert 20 < sum(1 for d in runs[0] if len(d) == 2) < 200
+
+
+def test_the_default_packet_is_100_bytes() -> None:
+    """800 kbit/s = 100 kB/s: the default 100-byte packet takes 1 ms on the wire."""
+    assert build_link({"rate_kbps": 800.0}, 0).decide(0.0) == pytest.approx((0.001,))
+
+
 # -- the fast path ------------------------------------------------------------------------
 
 def test_a_plain_constant_delay_takes_the_fixed_path() -> None:
