@@ -364,6 +364,9 @@ def test_processes_of_other_streams_differ_and_the_same_repeat() -> None:
     sa = [a.next() for _ in range(5)]
     assert sa == [b.next() for _ in range(5)]
     assert sa != [c.next() for _ in range(5)]
+    assert a.config is cfg
+    # the duplicates' stream is seeded too: the same seed, the same sibling values
+    assert JitterProcess(cfg, 3, 1, 4).sibling() == JitterProcess(cfg, 3, 1, 4).sibling()
     d = JitterProcess(cfg, 3, 1, 5)
     d_first = [d.next() for _ in range(5)]
     assert d_first == sa and d.sibling() != JitterProcess(cfg, 3, 1, 4).sibling()
