@@ -2,31 +2,83 @@
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import contextlib
 import json
+import multiprocessing as mp
 import os
 import signal
 import subprocess
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from common.lockstep import run_lockstep
+from common.lockstep import LockstepResult, run_lockstep
 from common.review.run_data import load_run
-from common.scenario import load_scenario
+from common.scenario import Scenario, load_scenario
 
 PREDICTOR_NAMES = ("proposed", "conventional", "none")
 
+#: One lock-step run: the scenario, the predictor, the folder of its logs (None: none).
+LockstepJob = tuple[Scenario, str, Path | None]
+
+
+#: a pool worker's queue of the CPUs no run of the pool is using (set when it starts)
+_FREE_CPUS: mp.queues.Queue[int] | None = None
+
+
+def _worker_init(free_cpus: mp.queues.Queue[int]) -> None:
+    global _FREE_CPUS
+    _FREE_CPUS = free_cpus
+
+
+def _run_job(job: LockstepJob) -> LockstepResult:
+    """A pool worker's run, started on a CPU no other run of the pool is using: the
+    engine keeps the CPU it starts on for itself (``split_cpus``: its log writers get the
+    others), so two runs at once put their engines on different CPUs."""
+    assert _FREE_CPUS is not None
+    cpu = _FREE_CPUS.get()
+    try:
+        allowed = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {cpu})
+        os.sched_setaffinity(0, allowed)  # still on ``cpu`` until the scheduler moves it
+        return run_lockstep(*job)
+    finally:
+        _FREE_CPUS.put(cpu)
+
+
+def run_lockstep_many(jobs: Mapping[str, LockstepJob]) -> dict[str, LockstepResult]:
+    """Independent lock-step runs, as many at once as this process has CPUs (forked
+    workers of this process; one run alone, or one CPU, runs here). Each run is
+    deterministic and writes only its own folder, so the results and logs are those of
+    the same runs made one after the other."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(jobs) < 2 or len(cpus) < 2:
+        return {name: run_lockstep(*job) for name, job in jobs.items()}
+    ctx = mp.get_context("fork")
+    free_cpus = ctx.Queue()
+    for cpu in cpus:
+        free_cpus.put(cpu)
+    try:
+        with cf.ProcessPoolExecutor(max_workers=min(len(jobs), len(cpus)), mp_context=ctx,
+                                    initializer=_worker_init, initargs=(free_cpus,)) as pool:
+            futures = {name: pool.submit(_run_job, job) for name, job in jobs.items()}
+            return {name: future.result() for name, future in futures.items()}
+    finally:  # no thread of the pool or the queue outlives it: the review forks only
+        free_cpus.close()  # from a process with one thread (``run_data._load_sides``)
+        free_cpus.join_thread()
+
 
 def run_each_predictor(factory: pytest.TempPathFactory, scenario: str) -> dict[str, Path]:
-    """A bundled scenario run in lock-step once with each predictor (MCAP logs on)."""
+    """A bundled scenario run in lock-step once with each predictor (MCAP logs on), the
+    runs side by side (:func:`run_lockstep_many`)."""
     sc = load_scenario(scenario)
-    out = {}
-    for predictor in PREDICTOR_NAMES:
-        out[predictor] = factory.mktemp(f"{scenario}-{predictor}")
-        run_lockstep(sc, predictor, out[predictor])
+    out = {predictor: factory.mktemp(f"{scenario}-{predictor}")
+           for predictor in PREDICTOR_NAMES}
+    run_lockstep_many({predictor: (sc, predictor, path) for predictor, path in out.items()})
     return out
 
 

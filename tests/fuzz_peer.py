@@ -87,9 +87,13 @@ class Attacker:
                         self.last[direction] = data
         return cb
 
-    def wait_timeline(self, timeout_s: float = 60.0) -> int:
+    def wait_timeline(self, timeout_s: float = 60.0, directions: int = 2) -> int:
+        """The run's t0, learnt from 50 genuine samples seen in ``directions`` directions
+        (2: the fuzz replays both; 1: a peer holding one side's credentials may subscribe
+        only to that side's rx key, and the timeline is all the attacks need)."""
         end = time.monotonic() + timeout_s
-        while (self.samples < 50 or len(self.last) < 2) and time.monotonic() < end:
+        while ((self.samples < 50 or len(self.last) < directions)
+               and time.monotonic() < end):
             time.sleep(0.01)
         if self.t0_ns is None:
             raise TimeoutError("no genuine traffic seen on the relay's rx keys")

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_lockstep_many
 
 from common.control.limits import ActuatorLimiter, Limits
-from common.lockstep import run_lockstep
 from common.review.report import review
 from common.review.run_data import load_run
 from common.review.schemes import applied_torque
@@ -52,22 +52,17 @@ def test_applied_torque_is_what_the_limiter_delivered() -> None:
     assert lim.saturated_ticks > 100 and lim.speed_limited_ticks > 100  # both limits acted
 
 
-def _run(root: Path, kind: str, name: str, overrides: list[str]) -> Path:
-    out = root / f"{kind}-{name}"
-    run_lockstep(load_scenario("paper-contact", [*scheme_override(kind), *SHORT,
-                                                 *overrides]), "proposed", out)
-    return out
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("applied")
-    return {"wave-jitter": _run(root, "wave", "jitter", JITTER),
-            "tdpa-jitter": _run(root, "tdpa", "jitter", JITTER),
-            "tdpa-jitter-nowatchdog": _run(root, "tdpa", "nowd",
-                                           [*JITTER, "safety.enabled=false"]),
-            "wave-outage": _run(root, "wave", "outage", OUTAGE),
-            "tdpa-outage": _run(root, "tdpa", "outage", OUTAGE)}
+    overrides = {"wave-jitter": ("wave", JITTER), "tdpa-jitter": ("tdpa", JITTER),
+                 "tdpa-jitter-nowatchdog": ("tdpa", [*JITTER, "safety.enabled=false"]),
+                 "wave-outage": ("wave", OUTAGE), "tdpa-outage": ("tdpa", OUTAGE)}
+    out = {name: root / name for name in overrides}
+    run_lockstep_many({name: (load_scenario("paper-contact", [*scheme_override(kind), *SHORT,
+                                                              *extra]), "proposed", out[name])
+                       for name, (kind, extra) in overrides.items()})
+    return out
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_lockstep_many
 from log_checks import check_arm_log_is_foxglove_ready, check_panda_log
 from rt_procs import finish, launch
 
@@ -31,12 +32,9 @@ CLASSIC = ("wave", "tdpa", "pd")
 @pytest.fixture(scope="module")
 def panda_scheme_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("panda_schemes")
-    runs = {}
-    for kind in CLASSIC:
-        out = root / kind
-        run_lockstep(load_scenario("panda-free", [*SHORT, *scheme_override(kind)]),
-                     "proposed", out)
-        runs[kind] = out
+    runs = {kind: root / kind for kind in CLASSIC}
+    run_lockstep_many({kind: (load_scenario("panda-free", [*SHORT, *scheme_override(kind)]),
+                              "proposed", out) for kind, out in runs.items()})
     return runs
 
 

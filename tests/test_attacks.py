@@ -24,12 +24,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import kill_process_groups
+from conftest import kill_process_groups, run_lockstep_many
 from fuzz_peer import CATEGORIES, Attacker, endpoint_from_stderr
 from rt_procs import launch, skip_if_disturbed, skip_if_slow_start
 
 from common.control.bounds import scenario_bounds
-from common.lockstep import run_lockstep
 from common.logs.mcap_read import read_mcap
 from common.review.report import review
 from common.scenario import load_scenario
@@ -57,21 +56,23 @@ EXPECTED_REASONS = {
 FUZZ_DURATION_S = 10.0  # time enough for 10,400 messages on a loaded machine
 
 
-def _reference(factory, duration_s: float) -> dict:
-    out = factory.mktemp("undisturbed")
-    run_lockstep(load_scenario("paper-sim", [*SETS, f"duration_s={duration_s:g}"]),
-                 "proposed", out)
-    return review(out)
+@pytest.fixture(scope="module")
+def references(tmp_path_factory) -> dict[float, dict]:
+    """The undisturbed lock-step runs of the attacked runs' durations (side by side)."""
+    out = {d: tmp_path_factory.mktemp("undisturbed") for d in (DURATION_S, FUZZ_DURATION_S)}
+    run_lockstep_many({f"{d:g}": (load_scenario("paper-sim", [*SETS, f"duration_s={d:g}"]),
+                                  "proposed", path) for d, path in out.items()})
+    return {d: review(path) for d, path in out.items()}
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> dict:
-    return _reference(tmp_path_factory, DURATION_S)
+def reference(references: dict[float, dict]) -> dict:
+    return references[DURATION_S]
 
 
 @pytest.fixture(scope="module")
-def fuzz_reference(tmp_path_factory) -> dict:
-    return _reference(tmp_path_factory, FUZZ_DURATION_S)
+def fuzz_reference(references: dict[float, dict]) -> dict:
+    return references[FUZZ_DURATION_S]
 
 
 class Up:
@@ -215,7 +216,7 @@ def _attack_run(tmp_path: Path, credentials: str | None, flood: bool, forge: boo
         endpoint = up.endpoint()
         attacker = Attacker(endpoint, auth_dir=str(out / "auth") if credentials else None,
                             role=credentials)
-        attacker.wait_timeline()
+        attacker.wait_timeline(directions=1)  # (the other side's rx key alone, if role)
         while time.time_ns() < attacker.t0_ns + 1_000_000_000:
             time.sleep(0.001)
         if flood:

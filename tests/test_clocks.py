@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_lockstep_many
 
 from common.cli import main
 from common.control.clock_filter import SkewFilter, StepWatch
-from common.lockstep import run_lockstep
 from common.net.clock_sync import ReplyChecker, decode_request, encode_reply
 from common.net.msg_auth import MessageSigner
 from common.review.report import compute_metrics, error_signals
@@ -218,23 +218,21 @@ DRIFT = ["clock.master.offset_ms=250.0", "clock.master.drift_ppm=800.0",
          "clock.slave.drift_ppm=-400.0"]
 
 
-def _run(tmp_path_factory, name: str, overrides: list[str]):
-    out = tmp_path_factory.mktemp(name)
-    run_lockstep(load_scenario("paper-sim", DURATION + overrides), "proposed", out)
-    run = load_run(out)
-    return run, compute_metrics(run)
-
-
 @pytest.fixture(scope="module")
 def clock_runs(tmp_path_factory):
-    return {name: _run(tmp_path_factory, name, ov) for name, ov in (
+    overrides = dict((
         ("perfect", []), ("sync", DRIFT), ("nosync", DRIFT + ["clock.sync.enabled=false"]),
         ("step", ["clock.master.drift_ppm=80.0", "clock.master.step_ms=1000.0",
                   "clock.master.step_at_s=6.0"]),
         ("step_back", ["clock.master.drift_ppm=80.0", "clock.master.step_ms=-1000.0",
                        "clock.master.step_at_s=6.0"]),
         ("wander", ["clock.master.drift_ppm=50.0", "clock.master.wander_ppm_per_s=2.0",
-                    "clock.slave.wander_ppm_per_s=2.0"]))}
+                    "clock.slave.wander_ppm_per_s=2.0"])))
+    out = {name: tmp_path_factory.mktemp(name) for name in overrides}
+    run_lockstep_many({name: (load_scenario("paper-sim", DURATION + ov), "proposed", out[name])
+                       for name, ov in overrides.items()})
+    runs = {name: load_run(path) for name, path in out.items()}
+    return {name: (run, compute_metrics(run)) for name, run in runs.items()}
 
 
 def test_with_sync_the_run_is_the_perfect_clocks_run(clock_runs) -> None:

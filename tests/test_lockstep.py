@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from conftest import run_lockstep_many
 
 from common.lockstep import run_lockstep
 from common.review.report import compute_metrics
@@ -16,10 +17,9 @@ ZERO = ["link.m2s.delay_ms=0", "link.s2m.delay_ms=0", "duration_s=6"]
 
 def test_zero_delay_all_predictors_give_identical_generators(tmp_path: Path) -> None:
     sc = load_scenario("paper-sim", ZERO)
-    runs = {}
-    for name in ("proposed", "conventional", "none"):
-        run_lockstep(sc, name, tmp_path / name)
-        runs[name] = load_run(tmp_path / name)
+    names = ("proposed", "conventional", "none")
+    run_lockstep_many({name: (sc, name, tmp_path / name) for name in names})
+    runs = {name: load_run(tmp_path / name) for name in names}
     ref = runs["none"]
     for name in ("proposed", "conventional"):
         for side in ("master", "slave_raw"):
@@ -109,8 +109,9 @@ def test_replicas_exact_when_forces_act_before_the_first_message(tmp_path: Path)
     side's replica must still equal the other side's actual prediction at every tick."""
     sc = load_scenario("paper-sim", ["duration_s=5", "operator.t_start=0.1",
                                      "operator.t_end=4.1"])
-    for name in ("proposed", "conventional", "none"):
-        run_lockstep(sc, name, tmp_path / name)
+    names = ("proposed", "conventional", "none")
+    run_lockstep_many({name: (sc, name, tmp_path / name) for name in names})
+    for name in names:
         m = compute_metrics(load_run(tmp_path / name))
         assert m["replica_err_max"]["master"] < 1e-12, name
         assert m["replica_err_max"]["slave"] < 1e-12, name

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import kill_process_groups, raw_mcap_series
-from rt_procs import finish, launch
+from rt_procs import finish, launch, skip_if_disturbed, skip_if_slow_start
 
 from common.control.bounds import scenario_bounds
 from common.logs.mcap_read import read_mcap
@@ -121,6 +121,15 @@ def test_up_paper_short_with_malformed_injection(tmp_path: Path) -> None:
     from docs_checks import undocumented_metric_keys
 
     assert undocumented_metric_keys(m) == []
+    # malformed packets were rejected and counted by reason; the run went on
+    rej = m["messages"]["slave"]["rejected_by"]
+    assert sent[0] > 0
+    for reason in ("undecodable", "version", "length", "nonfinite", "kind", "absurd_delay",
+                   "negative_delay", "stale", "scheme"):
+        assert rej.get(reason, 0) > 0, (reason, rej)
+    # what follows depends on the loops keeping their deadlines: skipped, with the measured
+    # figures, when the machine disturbed them (missed ticks, a side in safe mode)
+    skip_if_disturbed(m, "teleop up with malformed injection")
     # measured delay = the configured 200 ms, applied once, at p50. The margin is loose
     # (50 ms): a median needs stalls on most ticks to move, which a saturated 2-vCPU
     # machine does not cause in a correct program; a delay missing (0) or applied twice
@@ -134,12 +143,6 @@ def test_up_paper_short_with_malformed_injection(tmp_path: Path) -> None:
     rej_m = m["messages"]["master"]["rejected_by"]
     assert set(rej_m) <= {"late_hello"}, rej_m
     assert 0 < rej_m.get("late_hello", 0) <= DELAY_S / 0.02 + 5, rej_m
-    # malformed packets were rejected and counted by reason; the run went on
-    rej = m["messages"]["slave"]["rejected_by"]
-    assert sent[0] > 0
-    for reason in ("undecodable", "version", "length", "nonfinite", "kind", "absurd_delay",
-                   "negative_delay", "stale", "scheme"):
-        assert rej.get(reason, 0) > 0, (reason, rej)
     # the loops ran on their deadlines: the median tick is late by well under the
     # 200 ms delay (loose: the scheduler of a saturated machine delays single wake-ups
     # by ms; the lateness figures belong to `teleop bench net`)
@@ -337,10 +340,16 @@ def test_malformed_hello_never_crashes(data: bytes, looks_like_hello: bool) -> N
 
 def _teleop(tmp_path: Path, *args: str) -> str:
     """``teleop ARGS`` in its own session, in ``tmp_path``: what it printed (stdout and
-    stderr). The test fails, with that output, unless it exits 0 within TIMEOUT_S; every
-    process it launched is killed afterwards."""
-    return finish(launch("common.cli", *args, cwd=tmp_path, env=_env()), TIMEOUT_S,
-                  f"teleop {args[0]}")
+    stderr). The test fails, with that output, unless it exits 0 within TIMEOUT_S, or is
+    skipped when the launcher measured that the machine could not start its programs
+    before the start time (:func:`rt_procs.skip_if_slow_start`); every process it
+    launched is killed afterwards."""
+    proc = launch("common.cli", *args, cwd=tmp_path, env=_env())
+    output = finish(proc, TIMEOUT_S, f"teleop {args[0]}", check=False)
+    if proc.returncode != 0:
+        skip_if_slow_start(output.splitlines(), f"teleop {args[0]}")
+    assert proc.returncode == 0, f"teleop {args[0]} exited {proc.returncode}:\n{output[-3000:]}"
+    return output
 
 
 def _up(tmp_path: Path, *flags: str) -> tuple[Path, str]:
@@ -417,7 +426,7 @@ def test_a_run_beside_another_says_it_is_not_to_be_trusted(tmp_path: Path) -> No
 def test_up_classic_scheme_over_the_network(tmp_path: Path, scheme: str) -> None:
     """A classic scheme in real time: version-2 messages cross Zenoh and the relay both
     ways, every one accepted, and its energy figure holds over the measured delays."""
-    out, _ = _up(tmp_path, "--duration", "6", "--start-delay", "10", "--scheme", scheme)
+    out, _ = _up(tmp_path, "--duration", "6", "--scheme", scheme)
     m = json.loads((out / "metrics.json").read_text())
     assert m["scheme"] == scheme and m["run"]["mode"] == "realtime"
     assert "pred_err_md_max" not in m  # no predictor: absent

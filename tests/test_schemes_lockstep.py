@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 
 import pytest
+from conftest import run_lockstep_many
 
 from common.lockstep import run_lockstep
 from common.review.report import compute_metrics, review
@@ -27,12 +28,9 @@ ARM_TAU_LIMIT = 20.0  # N m
 @pytest.fixture(scope="module")
 def contact_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("schemes")
-    runs = {}
-    for kind in (*CLASSIC, "ideal"):
-        sc = load_scenario("paper-contact", scheme_override(kind))
-        out = root / kind
-        run_lockstep(sc, "proposed", out)
-        runs[kind] = out
+    runs = {kind: root / kind for kind in (*CLASSIC, "ideal")}
+    run_lockstep_many({kind: (load_scenario("paper-contact", scheme_override(kind)),
+                              "proposed", out) for kind, out in runs.items()})
     return runs
 
 
@@ -107,11 +105,12 @@ def test_pd_synchronizes_under_constant_delay(tmp_path: Path) -> None:
     damping keeps the linearized loop delay-independent with these small inertias
     (B^2 + 2 B Kv >= 2 m Kp, ``pd_linear_critical_delay``), not because any positive gains
     would do (test_pd_stability.py runs a counterexample)."""
+    gains = {"holds": [7.0, 4.0], "beyond": [40.0, 20.0]}
+    run_lockstep_many({label: (load_scenario("paper-sim", [*scheme_override("pd"),
+                                                           f"scheme.kp={kp}", "duration_s=25"]),
+                               "proposed", tmp_path / label) for label, kp in gains.items()})
     out = {}
-    for label, kp in (("holds", [7.0, 4.0]), ("beyond", [40.0, 20.0])):
-        sc = load_scenario("paper-sim", [*scheme_override("pd"), f"scheme.kp={kp}",
-                                         "duration_s=25"])
-        run_lockstep(sc, "proposed", tmp_path / label)
+    for label in gains:
         run = load_run(tmp_path / label)
         out[label] = (compute_metrics(run, (20.0, 25.0)), compute_metrics(run))
     late, whole = out["holds"]
