@@ -104,11 +104,31 @@ def test_work_before_the_spin_runs_in_the_wait_and_never_when_late() -> None:
             called += 1
             assert loop.deadline_ns(k) - 800_000 <= calls[0] < loop.deadline_ns(k)
             assert loop.deadline_ns(k) <= time.monotonic_ns()
-    assert called >= 15  # a wait finds its tick already due only after a stall
+    if called < 15:  # a wait finds its tick already due only after a stall: measured
+        overshoots = _sleep_overshoots_us(20, (2 * PERIOD - 800_000) / 1e9)
+        stalled = sum(1 for o in overshoots if o > 800)
+        if stalled >= 3:
+            load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+            pytest.skip(f"the machine stalled the loop: {20 - called} of 20 waits found "
+                        f"their tick due; {stalled} of 20 sleeps of 1.2 ms right after woke "
+                        f"more than the 0.8 ms lead late (max {max(overshoots):.0f} us; load "
+                        f"average {load})")
+    assert called >= 15, called
     time.sleep(0.005)  # the next tick is due already
     calls = []
     loop.wait(lambda: calls.append(time.monotonic_ns()))
     assert calls == []
+
+
+def _sleep_overshoots_us(n: int, seconds: float) -> list[float]:
+    """How late (us) each of ``n`` sleeps of ``seconds`` woke: the machine's scheduling
+    delay, measured the way a loop's sleep meets it."""
+    out = []
+    for _ in range(n):
+        t = time.monotonic_ns()
+        time.sleep(seconds)
+        out.append((time.monotonic_ns() - t - seconds * 1e9) / 1e3)
+    return out
 
 
 def test_explicit_start_time() -> None:
