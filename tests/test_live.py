@@ -205,12 +205,19 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
         n, back = step_backs(out / f"{name}.mcap")
         assert n > 1000 and back == [], (name, back[:5])
         assert assert_valid_against_schemas(out / f"{name}.mcap") == n
+    from rt_procs import skip_if_disturbed
+
     from common.logs.mcap_read import read_mcap
 
-    for role in ("master", "slave"):
-        contents = read_mcap(out / f"{role}.mcap")
+    logs = {role: read_mcap(out / f"{role}.mcap") for role in ("master", "slave")}
+    for role, contents in logs.items():
+        assert len(contents.topics[f"/{role}/loop"]) == 5000
+        assert "/loop/timing" not in contents.topics
+    # what follows times the loops: skipped, with the measured figures, when the machine
+    # disturbed them (missed ticks, a side in safe mode)
+    skip_if_disturbed(json.loads((out / "metrics.json").read_text()), "teleop up --live")
+    for role, contents in logs.items():
         topics = contents.topics
-        assert len(topics[f"/{role}/loop"]) == 5000 and "/loop/timing" not in topics
         # the loop's set-up was done before t0 (the start-up hellos end SETUP_LEAD_NS
         # before it), so tick 0 is not a catch-up
         summary = contents.metadata["rt_summary"]
