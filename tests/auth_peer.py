@@ -2,7 +2,8 @@
 
 ``receive AUTH RELAY LISTEN SECONDS``: the slave's real link (PeerLink with ``--auth``) to
 the relay, listening on LISTEN too; prints ``{"tags": {tag: count}}`` of what arrived on its
-receive key after SECONDS.
+receive key, GRACE_S after a line on its stdin (the test's word that every peer is done) or
+after SECONDS at most.
 ``publish ENDPOINT KEY TAG COUNT [AUTH ROLE]``: a peer that connects to ENDPOINT (with
 ROLE's credentials from AUTH, or none) and publishes COUNT wire messages tagged TAG (in
 ``q_d[0]``) on KEY.
@@ -18,6 +19,25 @@ from collections import Counter
 from common.net.wire import StateMsg, decode, encode
 from common.net.zenoh_io import close_session, make_config, open_session
 
+#: how long a receiver keeps draining after the peers are done (their last messages cross
+#: a 0 ms relay in a few ms; each peer waits 0.5 s after its last one before it ends)
+GRACE_S = 1.0
+
+
+def end_on_stdin(seconds: float) -> list[float]:
+    """``[end]``: monotonic time ``seconds`` from now, brought forward to ``GRACE_S`` after
+    a line arrives on stdin (read by a daemon thread)."""
+    import threading
+
+    end = [time.monotonic() + seconds]
+
+    def wait_for_line() -> None:
+        if sys.stdin.readline():
+            end[0] = min(end[0], time.monotonic() + GRACE_S)
+
+    threading.Thread(target=wait_for_line, daemon=True).start()
+    return end
+
 
 def receive(auth: str, relay: str, listen: str, seconds: float) -> None:
     from common.net.peer_link import PeerLink
@@ -25,8 +45,8 @@ def receive(auth: str, relay: str, listen: str, seconds: float) -> None:
     link = PeerLink("slave", connect=relay, listen=listen, auth_dir=auth)
     tags: Counter[str] = Counter()
     print("ready", flush=True)
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    end = end_on_stdin(seconds)
+    while time.monotonic() < end[0]:
         for data, _ in link.drain():
             try:
                 tags[str(int(decode(data).q_d[0]))] += 1

@@ -60,9 +60,10 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
-def _in(ns: str, *cmd: str) -> subprocess.Popen[str]:
+def _in(ns: str, *cmd: str, stdin: int | None = None) -> subprocess.Popen[str]:
     return subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *cmd], env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def _run(namespaces, tmp_path: Path, secure: bool) -> dict[str, int]:
@@ -80,8 +81,10 @@ def _run(namespaces, tmp_path: Path, secure: bool) -> dict[str, int]:
         procs.append(relay)
         assert relay.stdout is not None
         assert relay.stdout.readline().startswith("relay: listening"), relay.stderr.read()
-        rx = _in(a, HELPER, "receive", str(auth) if secure else "", relay_ep, slave_ep, "9") \
-            if secure else _in(a, "-c", _INSECURE_RECEIVER, relay_ep, slave_ep, "9")
+        # the receiver drains until told that every peer is done (plus a grace), 60 s at most
+        rx = _in(a, HELPER, "receive", str(auth), relay_ep, slave_ep, "60",
+                 stdin=subprocess.PIPE) if secure else \
+            _in(a, "-c", _INSECURE_RECEIVER, relay_ep, slave_ep, "60", stdin=subprocess.PIPE)
         procs.append(rx)
         assert rx.stdout is not None and rx.stdout.readline().strip() == "ready"
         m2s_tx, m2s_rx = "teleop/m2s/tx", "teleop/m2s/rx"
@@ -103,7 +106,7 @@ def _run(namespaces, tmp_path: Path, secure: bool) -> dict[str, int]:
         procs += pubs
         for p in pubs:
             p.communicate(timeout=60)
-        out, err = rx.communicate(timeout=60)
+        out, err = rx.communicate("done\n", timeout=60)
         return json.loads(out.strip().splitlines()[-1])["tags"]
     finally:
         for p in procs:
@@ -115,18 +118,20 @@ def _run(namespaces, tmp_path: Path, secure: bool) -> dict[str, int]:
 _INSECURE_RECEIVER = """
 import json, sys, time
 from collections import Counter
+sys.path.insert(0, @TESTS@)
+from auth_peer import end_on_stdin
 from common.net.peer_link import PeerLink
 from common.net.wire import decode
 link = PeerLink("slave", connect=sys.argv[1], listen=sys.argv[2])
 print("ready", flush=True)
-tags, end = Counter(), time.monotonic() + float(sys.argv[3])
-while time.monotonic() < end:
+tags, end = Counter(), end_on_stdin(float(sys.argv[3]))
+while time.monotonic() < end[0]:
     for data, _ in link.drain():
         tags[str(int(decode(data).q_d[0]))] += 1
     time.sleep(0.01)
 link.close()
 print(json.dumps({"tags": tags}), flush=True)
-"""
+""".replace("@TESTS@", repr(str(ROOT / "tests")))
 
 
 def test_only_the_credentialed_master_reaches_the_slave(namespaces, tmp_path: Path) -> None:
