@@ -177,13 +177,18 @@ class Attacker:
                 time.sleep(delay)
         return self.sent
 
-    def flood(self, seconds: float, rate_hz: float, size: int = 1 << 20) -> int:
-        """``size``-byte payloads at ``rate_hz`` to both input keys for ``seconds``."""
+    def flood(self, seconds: float, rate_hz: float, size: int = 1 << 20, at_least: int = 0,
+              max_seconds: float | None = None) -> int:
+        """``size``-byte payloads at ``rate_hz`` to both input keys for ``seconds``, and on
+        until ``at_least`` went out or ``max_seconds`` passed (a loaded machine gives the
+        sender a fraction of the rate). Returns how many went out."""
         blob = bytes(size)
-        n, end = 0, time.monotonic() + seconds
+        start = time.monotonic()
+        end, last = start + seconds, start + max(seconds, max_seconds or seconds)
+        n = 0
         period = 1.0 / rate_hz
         t_next = time.monotonic()
-        while time.monotonic() < end:
+        while (now := time.monotonic()) < end or (n < at_least and now < last):
             for pub in self.pubs.values():
                 pub.put(blob)
                 n += 1
