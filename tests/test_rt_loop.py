@@ -58,13 +58,16 @@ def test_missed_ticks_are_counted_and_skipped() -> None:
     loop = RateLoop(PERIOD)
     loop.start()
     ks = []
+    long_at = None
     for _ in range(30):
         k = loop.wait()
         ks.append(k)
-        if k == 10:
+        if long_at is None and k >= 10:  # (a stalled machine may have skipped 10 itself)
+            long_at = k
             time.sleep(3 * PERIOD / 1e9)  # a body 3 periods long
     assert loop.missed >= 2
-    i = ks.index(10)
+    assert long_at is not None
+    i = ks.index(long_at)
     assert ks[i + 1] - ks[i] >= 3  # the index jumped over the missed ticks
     assert ks == sorted(set(ks))  # strictly increasing
     assert loop.stats.count == 30

@@ -9,6 +9,7 @@ which the design makes exactly ``[safety] silence_ms`` (no wall-clock threshold 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -86,22 +87,32 @@ def _check_detection(out: Path, role: str, after_s: float) -> dict:
     return e
 
 
+def _skip_if_stalled(out: Path, what: str) -> None:
+    """Skip, with the measured figures, when a side's loop missed more than 0.1 % of its
+    ticks (its log's run summary): the machine stalled the programs, as ``rt_procs``
+    judges a run. Returns (and the test goes on to fail) otherwise."""
+    loops = {}
+    for role in ("master", "slave"):
+        with contextlib.suppress(KeyError, OSError, ValueError):  # a killed side has none
+            loops[role] = json.loads(read_mcap(out / f"{role}.mcap").metadata["rt_summary"]
+                                     ["loop"])
+    stalled = {r: loop for r, loop in loops.items() if loop["missed_frac"] > 0.001}
+    if stalled:
+        load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+        figures = "; ".join(f"{r} missed {loop['missed_frac']:.2%} of its ticks (one "
+                            f"{loop['max_us'] / 1e3:.0f} ms late)" for r, loop in stalled.items())
+        pytest.skip(f"{what}: the machine stalled the loops ({figures}; load average {load})")
+
+
 def _skip_if_stalled_again(out: Path, role: str, safety: list[dict], entry: dict) -> None:
     """A side that resumed and then went silent again: skipped, with the measured figures,
     when the later entry was a silence and a loop missed more than 0.1 % of its ticks (the
-    machine stalled a program past the watchdog's silence, as ``rt_procs`` judges a run);
-    a silence without stalled loops fails the test."""
+    machine stalled a program past the watchdog's silence); a silence without stalled
+    loops fails the test."""
     later = [m for m in safety if m["t"] > entry["t"] and m["mode"] == "safe"]
-    missed = {r: json.loads(read_mcap(out / f"{r}.mcap").metadata["rt_summary"]["loop"])
-              for r in ("master", "slave")}
-    stalled = {r: loop["missed_frac"] for r, loop in missed.items()
-               if loop["missed_frac"] > 0.001}
-    if later and all(m["reason"] == "silence" for m in later) and stalled:
-        load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-        figures = "; ".join(f"{r} missed {f:.2%} of its ticks (one {missed[r]['max_us'] / 1e3:.0f}"
-                            f" ms late)" for r, f in stalled.items())
-        pytest.skip(f"the {role} went silent again at t = {later[-1]['t']:.2f} s after "
-                    f"resuming: the machine stalled the loops ({figures}; load average {load})")
+    if later and all(m["reason"] == "silence" for m in later):
+        _skip_if_stalled(out, f"the {role} went silent again at t = {later[-1]['t']:.2f} s "
+                              f"after resuming")
 
 
 @pytest.mark.net
@@ -157,6 +168,11 @@ def test_killing_the_slave_puts_the_master_in_safe_mode(tmp_path: Path) -> None:
         pytest.skip(f"the machine delayed the slave's start: {len(rx)} of its messages "
                     f"reached the master before the kill at 2.5 s, and the master's "
                     f"start-up grace ran out at {safety[-1]['t']:.2f} s (load average {load})")
+    if safety[-1]["t"] < 2.45 or safety[-1]["reason"] != "silence":
+        # the master was in safe mode before the kill (stale or silent samples): excused
+        # only when the loops' own summaries show the machine stalled them
+        _skip_if_stalled(out, f"the master entered safe mode at t = {safety[-1]['t']:.2f} s "
+                              f"({safety[-1]['reason']}), before the slave was killed at 2.5 s")
     entry = _check_detection(out, "master", safety[-1]["t"] - 1e-6)
     assert entry["t"] > 2.45
     # in safe mode the master renders damping only: tau_cmd = -B qd
