@@ -195,6 +195,13 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
             proc.communicate()
     assert proc.returncode == 0, errors[-3000:]
     assert f"ws://127.0.0.1:{port}" in errors
+    from rt_procs import skip_if_disturbed
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    if not all(got.get("messages", {}).get(f"/{role}/tf") for role in ("master", "slave")):
+        # an arm's frames missing from the 15 s the client listened: excused only when
+        # the run measured that the machine disturbed the loops that publish them
+        skip_if_disturbed(metrics, "teleop up --live (an arm's live frames missing)")
     check_frame_transforms(got["messages"])
     assert set(live_topics("master")) | set(live_topics("slave")) <= set(got["channels"])
     # the run's own arm angles: the live transforms follow the state of that moment
@@ -205,8 +212,6 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
         n, back = step_backs(out / f"{name}.mcap")
         assert n > 1000 and back == [], (name, back[:5])
         assert assert_valid_against_schemas(out / f"{name}.mcap") == n
-    from rt_procs import skip_if_disturbed
-
     from common.logs.mcap_read import read_mcap
 
     logs = {role: read_mcap(out / f"{role}.mcap") for role in ("master", "slave")}
@@ -215,7 +220,7 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
         assert "/loop/timing" not in contents.topics
     # what follows times the loops: skipped, with the measured figures, when the machine
     # disturbed them (missed ticks, a side in safe mode)
-    skip_if_disturbed(json.loads((out / "metrics.json").read_text()), "teleop up --live")
+    skip_if_disturbed(metrics, "teleop up --live")
     for role, contents in logs.items():
         topics = contents.topics
         # the loop's set-up was done before t0 (the start-up hellos end SETUP_LEAD_NS
