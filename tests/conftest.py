@@ -52,11 +52,18 @@ def _run_job(job: LockstepJob) -> LockstepResult:
 
 def run_lockstep_many(jobs: Mapping[str, LockstepJob]) -> dict[str, LockstepResult]:
     """Independent lock-step runs, as many at once as this process has CPUs (forked
-    workers of this process; one run alone, or one CPU, runs here). Each run is
+    workers of this process; one run alone, one CPU or other threads: one after the other,
+    here). Each run is
     deterministic and writes only its own folder, so the results and logs are those of
     the same runs made one after the other."""
+    import threading
+
     cpus = sorted(os.sched_getaffinity(0))
-    if len(jobs) < 2 or len(cpus) < 2:
+    # forked only from a process with one Python thread, as the review forks its decoder
+    # (``run_data._load_sides``): a thread another test left holding a lock would leave it
+    # held in the child
+    threads = [t for t in threading.enumerate() if not isinstance(t, threading._DummyThread)]
+    if len(jobs) < 2 or len(cpus) < 2 or len(threads) > 1:
         return {name: run_lockstep(*job) for name, job in jobs.items()}
     ctx = mp.get_context("fork")
     free_cpus = ctx.Queue()
