@@ -217,7 +217,6 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
     assert rej["too_frequent"] > 0, rej
     # every count is one of the flood's frames or refused handshakes (or a page input)
     assert sum(rej.values()) <= sent["n"] + sent["big"] + sent["refused"] + len(inputs), rej
-    assert sent["connections"] > 1 and sent["refused"] > 0, sent
     assert op["accepted"] == len(inputs) + op["superseded"]
     # real-time replay: the logged inputs, offered to the recorded run's hand at the
     # logged ticks with the logged arm states, give the logged tau_op at every tick
@@ -243,6 +242,9 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
                     f"loops missed up to {rest:.2%} of their ticks outside the flood and the "
                     f"slave, which the flood does not reach, {slave_during:.2%} during it "
                     f"({flood_missed}): the flood's effect on the master is not judged")
+    # (the flood's reconnects within its second depend on this process keeping up: judged
+    # on an undisturbed run, as the loops are)
+    assert sent["connections"] > 1 and sent["refused"] > 0, sent
     during_frac, _rest, n = flood_missed["master"]
     assert n > 500 and during_frac <= 0.005, flood_missed
 
