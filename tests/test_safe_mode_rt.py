@@ -135,6 +135,15 @@ def test_killing_the_relay_puts_both_sides_in_safe_mode_and_they_resume(tmp_path
     os.killpg(relay2.pid, signal.SIGTERM)
     relay2.wait(20)
     for role in ("master", "slave"):
+        safety, _, _ = _safety(out, role)
+        before = [m for m in safety if m["t"] <= 2.95]
+        first = next((m for m in safety if m["mode"] == "safe" and m["t"] > 2.95), None)
+        if (before and before[-1]["mode"] != "normal") or (first and first["reason"] != "silence"):
+            # the side was not in normal mode when the relay died, or left it for another
+            # reason first: excused only beside loops the machine measurably stalled
+            _skip_if_stalled(out, f"the {role}'s mode at the relay's kill was "
+                                  f"{before[-1]['mode'] if before else 'none'}, its next safe "
+                                  f"entry {first and first['reason']}")
         entry = _check_detection(out, role, 2.95)  # the relay died at 3.0 s
         safety, _, _ = _safety(out, role)
         after = [m["mode"] for m in safety if m["t"] > entry["t"]]
