@@ -292,7 +292,8 @@ def test_sigterm_leaves_complete_mcap(bench_factory) -> None:
     b.sink("m2s", 10_000)
     b.publishers("m2s")
     b.send(300)
-    st = b.stop()
+    time.sleep(0.5)  # the last packets reach the relay (ms on loopback; a loaded machine
+    st = b.stop()    # held the 300th past an immediate SIGTERM)
     assert st["m2s"]["packets"] == 300
     assert st["m2s"]["unreleased"] > 0
     assert st["final"]["m2s"]["received"] == 300
