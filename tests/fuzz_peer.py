@@ -87,9 +87,13 @@ class Attacker:
                         self.last[direction] = data
         return cb
 
-    def wait_timeline(self, timeout_s: float = 60.0) -> int:
+    def wait_timeline(self, timeout_s: float = 60.0, directions: int = 2) -> int:
+        """The run's t0, learnt from 50 genuine samples seen in ``directions`` directions
+        (2: the fuzz replays both; 1: a peer holding one side's credentials may subscribe
+        only to that side's rx key, and the timeline is all the attacks need)."""
         end = time.monotonic() + timeout_s
-        while (self.samples < 50 or len(self.last) < 2) and time.monotonic() < end:
+        while ((self.samples < 50 or len(self.last) < directions)
+               and time.monotonic() < end):
             time.sleep(0.01)
         if self.t0_ns is None:
             raise TimeoutError("no genuine traffic seen on the relay's rx keys")
@@ -173,13 +177,18 @@ class Attacker:
                 time.sleep(delay)
         return self.sent
 
-    def flood(self, seconds: float, rate_hz: float, size: int = 1 << 20) -> int:
-        """``size``-byte payloads at ``rate_hz`` to both input keys for ``seconds``."""
+    def flood(self, seconds: float, rate_hz: float, size: int = 1 << 20, at_least: int = 0,
+              max_seconds: float | None = None) -> int:
+        """``size``-byte payloads at ``rate_hz`` to both input keys for ``seconds``, and on
+        until ``at_least`` went out or ``max_seconds`` passed (a loaded machine gives the
+        sender a fraction of the rate). Returns how many went out."""
         blob = bytes(size)
-        n, end = 0, time.monotonic() + seconds
+        start = time.monotonic()
+        end, last = start + seconds, start + max(seconds, max_seconds or seconds)
+        n = 0
         period = 1.0 / rate_hz
         t_next = time.monotonic()
-        while time.monotonic() < end:
+        while (now := time.monotonic()) < end or (n < at_least and now < last):
             for pub in self.pubs.values():
                 pub.put(blob)
                 n += 1
