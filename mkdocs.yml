@@ -53,3 +53,6 @@ nav:
       - Benchmarks: benchmarks.md
       - Tests: testing.md
       - Mutation testing: mutation.md
+      - 'Mutation: control': mutation-control.md
+      - 'Mutation: receive path and relay': mutation-net.md
+      - 'Mutation: review': mutation-review.md
