@@ -60,7 +60,7 @@ class PlayoutConfig:
         for name, (lo, hi) in checks.items():
             v = getattr(self, name)
             if not isinstance(v, int | float) or isinstance(v, bool) or not lo <= v <= hi:
-                raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {v!r}")
+                raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}], got {v!r}")
         for name in ("lead_ms", "initial_ms"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int | float) or isinstance(v, bool)
