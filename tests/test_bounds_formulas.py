@@ -146,3 +146,17 @@ def test_inputs_from_the_scenario() -> None:
     with pytest.raises(ValueError) as err:
         BoundInputs.from_scenario(bad)
     assert str(err.value) == "[bounds] rho_op must have 2 entries, got [1.0]"
+
+
+@pytest.mark.parametrize(("rel_error", "definite", "ok"), [
+    (0.5e-3, True, True), (2e-3, True, False), (-2e-3, True, False), (0.0, False, False)])
+def test_lmi_ok_accepts_a_relative_1e3_of_the_closed_form_and_definiteness(
+        monkeypatch: pytest.MonkeyPatch, rel_error: float, definite: bool, ok: bool) -> None:
+    import common.control.bounds as bounds
+
+    def fake(inp: BoundInputs, j: int, margin: float = 1e-4) -> dict:
+        return {"C_closed_form": 2.0, "C_numeric": 2.0 * (1 + rel_error),
+                "negative_definite": definite}
+
+    monkeypatch.setattr(bounds, "lmi_check", fake)
+    assert bounds.compute_bounds(INP)["lmi_ok"] is ok

@@ -173,3 +173,11 @@ def test_delay_independence_is_exactly_b2_plus_2_b_kv_at_least_2_m_kp() -> None:
     assert low["omega"] == pytest.approx(math.sqrt(w2), rel=1e-12)
     edge = pd_linear_critical_delay(1.0, 2.0, 2.0, 0.0)  # w^2 = 0 exactly: no crossing
     assert edge == {"delay_independent": True, "omega": None, "critical_delay_s": None}
+
+
+def test_at_the_critical_delay_itself_the_loop_is_not_stable() -> None:
+    """A root on the imaginary axis: not asymptotically stable (the verdict is strict)."""
+    cfg = PdConfig(kp=(40.0,), kv=(0.0,), damping=(0.5,))
+    tc = pd_linear_critical_delay(0.1715, 0.5, 40.0, 0.0)["critical_delay_s"]
+    assert (tc + tc) / 2.0 == tc
+    assert not pd_conditions(cfg, tc, tc, (0.1715,))["joints"][0]["linear"]["stable"]

@@ -122,3 +122,41 @@ def test_paper_and_ideal_declare_the_v1_message() -> None:
     assert ideal.cfg.predictor == "none" and ideal.cfg.nominal_peer_delay_steps == 0
     assert ideal.cfg.q0 == (0.1, -0.2)
     assert PdScheme.wire_version == 2 and not PdScheme.zero_delay_link
+
+
+class Minimal(Scheme):
+    """A new scheme as a user writes it: only the two tick methods."""
+
+    kind = "minimal"
+
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+
+    def begin_tick(self, tau_ext: list[float]) -> object:  # type: ignore[override]
+        return tau_ext
+
+    def finish_tick(self, q, qd, tau_ext, peer, n_replica=None):  # type: ignore[no-untyped-def]
+        self.calls.append((q, qd, tau_ext, peer, n_replica))
+        return "record"
+
+
+def test_a_new_scheme_inherits_empty_declarations_and_the_hold_tick() -> None:
+    from common.control.schemes.base import SchemeConfig
+    assert Minimal.config_cls is SchemeConfig and Minimal.wire_version == 2
+    assert Minimal.sends == {"master": (), "slave": ()}
+    assert Minimal.diagnostics == {"master": (), "slave": ()}
+    assert Minimal.review_features == frozenset() and Minimal.zero_delay_link is False
+    assert Minimal.diagnostic_names("slave", 3) == ()
+    s = Minimal()
+    assert s.diagnostic_values() == []
+    # safe mode runs the scheme's own law, with every argument passed on
+    assert s.hold_tick([1.0], [2.0], [3.0], None, 7) == "record"
+    assert s.calls == [([1.0], [2.0], [3.0], None, 7)]
+
+
+def test_paper_scheme_keeps_its_config() -> None:
+    config = scheme_config({"kind": "paper"})
+    paper = PaperScheme(config, node_cfg())
+    assert paper.config is config
+    ideal = IdealScheme(scheme_config({"kind": "ideal"}), node_cfg())
+    assert ideal.config == scheme_config({"kind": "ideal"})

@@ -146,3 +146,14 @@ def test_bad_options_name_the_key_and_what_is_accepted() -> None:
                      peer_q0=(0.0, 0.0), theta_hat0=(0.08, 0.01, 0.01))
     with pytest.raises(ValueError, match=r"^\[scheme\] kp must have 2 entries"):
         TdpaScheme(TdpaConfig(kp=(1.0,), kd=(1.0,), damping=(1.0,)), cfg)
+
+
+def test_output_exactly_equal_to_the_observer_energy_needs_no_controller() -> None:
+    s = tdpa()
+    q, qd = [0.0, 0.0], [0.5, -0.4]
+    pq, pqd = [0.2, -0.3], [0.0, 0.0]
+    # the peer reported exactly the energy this tick lets out (same float operations)
+    exact = [coupling(j, pq[j], pqd[j], q[j], qd[j]) * qd[j] * DT for j in range(2)]
+    s.finish_tick(q, qd, [0.0, 0.0], peer(1, pq, pqd, exact))
+    assert s.diagnostic_values()[2:] == [0.0, 0.0]  # W reaches 0, not below: PC idle
+    assert s.diagnostic_values()[:2] == [0.0, 0.0]

@@ -229,3 +229,8 @@ def test_zero_filter_and_drift_are_accepted_and_length_is_checked() -> None:
     assert WaveConfig(kd=(0.0, 0.0), damping=(0.0, 0.0)).kd == (0.0, 0.0)
     with pytest.raises(ValueError, match=r"\[scheme\] b must have 2 entries"):
         WaveScheme(WaveConfig(b=(1.0,), kp=(1.0,), kd=(1.0,), damping=(1.0,)), cfg("master"))
+
+
+def test_diagnostics_before_the_first_tick_are_zero() -> None:
+    assert scheme("master").diagnostic_values() == [0.0, 0.0]
+    assert scheme("slave", filter_hz=1.0).filtered == [0.0, 0.0]
