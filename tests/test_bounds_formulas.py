@@ -90,6 +90,11 @@ def test_lemma3_bounds_are_the_minimum_over_feasible_gammas() -> None:
     assert b["lmi_ok"]
 
 
+def test_lmi_matrix_of_unequal_vectors_is_an_error() -> None:
+    with pytest.raises(ValueError):
+        lmi_matrix(3.0, [1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0], 0.5)
+
+
 def test_lmi_matrix_layout() -> None:
     m = lmi_matrix(3.0, [1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], 0.5)
     expect = np.array([[-0.5, 0.5, 1.0, 1.5, 2.0], [0.5, -5, 0, 0, 0], [1.0, 0, -6, 0, 0],
@@ -142,6 +147,11 @@ def test_inputs_from_the_scenario() -> None:
     bare = dataclasses.replace(sc, bounds={"rho_op": [1.0, 1.0]})
     inp = BoundInputs.from_scenario(bare)
     assert inp.c_op == (0.0, 0.0) and inp.rho_env == (0.0, 0.0) and inp.c_env == (0.0, 0.0)
+    full = dataclasses.replace(sc, bounds={"rho_op": [1.0, 2.0], "c_op": [3.0, 4.0],
+                                           "rho_env": [5.0, 6.0], "c_env": [7.0, 8.0]})
+    inp = BoundInputs.from_scenario(full)
+    assert (inp.rho_op, inp.c_op, inp.rho_env, inp.c_env) == ((1.0, 2.0), (3.0, 4.0),
+                                                              (5.0, 6.0), (7.0, 8.0))
     bad = dataclasses.replace(sc, bounds={"rho_op": [1.0]})
     with pytest.raises(ValueError) as err:
         BoundInputs.from_scenario(bad)

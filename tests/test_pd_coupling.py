@@ -42,6 +42,7 @@ def test_torque_is_the_delayed_pd_coupling_plus_damping() -> None:
     assert s.payload == {"q": q, "qd": qd}
     assert rec.q_d == pq and rec.qd_d == pqd
     assert (rec.k, rec.n, rec.sample_k) == (0, 4, 9)
+    assert (rec.q, rec.qd, rec.tau_ext) == (q, qd, [0.0, 0.0])
     # without a new sample the last one is held
     rec = s.finish_tick(q, qd, [0.0, 0.0], None)
     assert rec.tau_cmd == pytest.approx(tau, rel=1e-12)
@@ -181,3 +182,20 @@ def test_at_the_critical_delay_itself_the_loop_is_not_stable() -> None:
     tc = pd_linear_critical_delay(0.1715, 0.5, 40.0, 0.0)["critical_delay_s"]
     assert (tc + tc) / 2.0 == tc
     assert not pd_conditions(cfg, tc, tc, (0.1715,))["joints"][0]["linear"]["stable"]
+
+
+def test_fresh_side_reports_zero_and_keeps_its_config() -> None:
+    s = pd()
+    assert s.diagnostic_values() == [0.0]
+    assert s.config is s.c and s.config.kp == KP
+
+
+@pytest.mark.parametrize("key", ["kp", "kv", "damping"])
+def test_gains_are_stored_as_tuples_of_floats(key: str) -> None:
+    value = getattr(PdConfig(**{key: [1, 2]}), key)
+    assert value == (1.0, 2.0) and type(value) is tuple and type(value[0]) is float
+
+
+def test_conditions_of_gain_vectors_of_unequal_length_are_an_error() -> None:
+    with pytest.raises(ValueError):
+        pd_conditions(PdConfig(kp=(1.0, 2.0), kv=(0.0,), damping=(1.0, 1.0)), 0.1, 0.1)

@@ -160,3 +160,27 @@ def test_paper_scheme_keeps_its_config() -> None:
     assert paper.config is config
     ideal = IdealScheme(scheme_config({"kind": "ideal"}), node_cfg())
     assert ideal.config == scheme_config({"kind": "ideal"})
+
+
+def test_classic_base_keeps_the_configs_and_starts_with_an_empty_payload() -> None:
+    class Bare(ClassicScheme):
+        kind = "bare"
+
+        def finish_tick(self, q, qd, tau_ext, peer, n_replica=None):  # type: ignore[no-untyped-def]
+            return self._record(q, qd, tau_ext, [0.0] * self.n, -1, -1)
+
+    cfg = node_cfg()
+    config = PdConfig()
+    s = Bare(config, cfg)
+    assert s.config is config and s.cfg is cfg
+    assert s.begin_tick([0.0, 0.0]).x == {}
+
+
+def test_gravity_of_the_wrong_length_is_an_error() -> None:
+    class Gravity:
+        def gravity(self, q: list[float]) -> list[float]:
+            return [0.0, 0.0, 0.0]
+
+    s = PdScheme(PdConfig(), node_cfg(arm_model=Gravity()))
+    with pytest.raises(ValueError):
+        s.finish_tick([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], None)

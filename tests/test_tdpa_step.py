@@ -53,6 +53,7 @@ def test_energy_entering_the_port_is_summed_and_sent() -> None:
     assert rec.q_d == pq and rec.qd_d == pqd  # the reference: the peer's delayed state
     assert rec.e == pytest.approx([q[j] - pq[j] for j in range(2)], rel=1e-12)
     assert (rec.n, rec.sample_k) == (2, 3)
+    assert (rec.q, rec.qd, rec.tau_ext) == (q, qd, [0.0, 0.0])
     s.finish_tick(q, qd, [0.0, 0.0], peer(4, pq, pqd, [0.0, 0.0]))
     assert s.payload["E"] == pytest.approx([2 * e for e in e_in], rel=1e-12)
 
@@ -133,8 +134,8 @@ def test_interface_names_and_defaults() -> None:
 def test_bad_options_name_the_key_and_what_is_accepted() -> None:
     with pytest.raises(ValueError) as err:
         TdpaConfig(architecture="position-force")
-    assert "'position-force'" in str(err.value) and "accepted: 'position-position'" in str(
-        err.value)
+    assert str(err.value) == ("architecture 'position-force' is not implemented; "
+                              "accepted: 'position-position'")
     with pytest.raises(ValueError, match=r"^kp entries must be finite and > 0"):
         TdpaConfig(kp=(0.0, 1.0))
     with pytest.raises(ValueError, match=r"^kd entries must be finite and >= 0"):
@@ -157,3 +158,16 @@ def test_output_exactly_equal_to_the_observer_energy_needs_no_controller() -> No
     s.finish_tick(q, qd, [0.0, 0.0], peer(1, pq, pqd, exact))
     assert s.diagnostic_values()[2:] == [0.0, 0.0]  # W reaches 0, not below: PC idle
     assert s.diagnostic_values()[:2] == [0.0, 0.0]
+
+
+def test_fresh_side_reports_zero_and_keeps_its_config() -> None:
+    s = tdpa()
+    assert s.diagnostic_values() == [0.0, 0.0, 0.0, 0.0]
+    assert s.port_effort == [0.0, 0.0]
+    assert s.config is s.c and s.config.kp == KP
+
+
+@pytest.mark.parametrize("key", ["kp", "kd", "damping"])
+def test_gains_are_stored_as_tuples_of_floats(key: str) -> None:
+    value = getattr(TdpaConfig(**{key: [1, 2]}), key)
+    assert value == (1.0, 2.0) and type(value) is tuple and type(value[0]) is float

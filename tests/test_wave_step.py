@@ -56,6 +56,7 @@ def test_master_force_and_outgoing_wave_are_the_transformation() -> None:
     power = sum((B[j] * qd[j] - math.sqrt(2 * B[j]) * v_in[j]) * qd[j] for j in range(2))
     assert m.diagnostic_values() == pytest.approx([power, 0.0], rel=1e-12)
     assert m.payload["q"] == q
+    assert (rec.q, rec.qd, rec.tau_ext) == (q, qd, [0.0, 0.0])
     assert (rec.k, rec.n, rec.sample_k) == (0, 3, 7)
     assert all(math.isnan(x) for x in rec.e + rec.q_d + rec.qd_d)  # no reference at the master
     # the emitted energy accumulates over ticks
@@ -93,12 +94,18 @@ def test_slave_pd_loop_and_returned_wave_solve_the_two_equations() -> None:
         assert s.x_sd[j] == pytest.approx(x_sd0[j] + xd_sd * DT, rel=1e-12)
         power -= force * xd_sd
     assert s.diagnostic_values()[0] == pytest.approx(power, rel=1e-12)
+    assert (rec.q, rec.qd, rec.n, rec.sample_k) == (q, qd, 2, 4)
+    assert s.payload["q"] == q
+    e_first = list(s.payload["E"])
     # the second tick tracks the integrated command
     x1 = list(s.x_sd)
     rec2 = s.finish_tick(q, qd, [0.0, 0.0], sample(5, 2, q=[0.0, 0.0], u=u_in, E=BIG_E))
     force, xd_sd, _ = slave_expected(x1[1], q[1], qd[1], u_in[1], 1)
     assert rec2.qd_d[1] == pytest.approx(xd_sd, rel=1e-12)
     assert rec2.q_d == x1
+    assert rec2.tau_ext == [0.0, 0.0]
+    _, _, v2 = slave_expected(x1[1], q[1], qd[1], u_in[1], 1)
+    assert s.payload["E"][1] == pytest.approx(e_first[1] + 0.5 * v2 * v2 * DT, rel=1e-12)
 
 
 def test_energy_limit_cuts_the_held_wave_to_what_was_received() -> None:
@@ -142,7 +149,7 @@ def test_cut_within_the_sums_rounding_is_not_counted_as_clipped() -> None:
 
 
 def test_wave_filter_is_a_first_order_low_pass() -> None:
-    fc = 5.0
+    fc = 0.5  # below 1 Hz: any positive cut-off turns the filter on
     m = scheme("master", filter_hz=fc)
     a = math.exp(-2 * math.pi * fc * DT)
     z = [0.0, 0.0]
@@ -234,3 +241,25 @@ def test_zero_filter_and_drift_are_accepted_and_length_is_checked() -> None:
 def test_diagnostics_before_the_first_tick_are_zero() -> None:
     assert scheme("master").diagnostic_values() == [0.0, 0.0]
     assert scheme("slave", filter_hz=1.0).filtered == [0.0, 0.0]
+
+
+def test_a_real_cut_smaller_than_the_energy_received_is_counted() -> None:
+    m = scheme("master")
+    z = [0.0, 0.0]
+    # received 1 J, asked 1.5 J: cut by 0.5 J, far beyond the sums' rounding
+    m.finish_tick(z, z, z, sample(1, 1, q=z, v=[math.sqrt(3.0 / DT), 0.0], E=[1.0, 0.0]))
+    assert m.diagnostic_values()[1] == 1.0
+    assert m.limiter.e_out[0] == pytest.approx(1.0, rel=1e-12)
+
+
+def test_a_wave_of_the_wrong_length_is_not_silently_truncated() -> None:
+    m = scheme("master", filter_hz=2.0)
+    z = [0.0, 0.0]
+    with pytest.raises(ValueError):
+        m.finish_tick(z, z, z, sample(1, 1, q=z, v=[0.1, 0.2, 0.3], E=BIG_E))
+
+
+@pytest.mark.parametrize("key", ["b", "kp", "kd", "damping"])
+def test_gains_are_stored_as_tuples_of_floats(key: str) -> None:
+    value = getattr(WaveConfig(**{key: [1, 2]}), key)
+    assert value == (1.0, 2.0) and type(value) is tuple and type(value[0]) is float
