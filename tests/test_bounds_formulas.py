@@ -158,15 +158,27 @@ def test_inputs_from_the_scenario() -> None:
     assert str(err.value) == "[bounds] rho_op must have 2 entries, got [1.0]"
 
 
-@pytest.mark.parametrize(("rel_error", "definite", "ok"), [
-    (0.5e-3, True, True), (2e-3, True, False), (-2e-3, True, False), (0.0, False, False)])
+@pytest.mark.parametrize(("closed", "numeric", "definite", "ok"), [
+    (2.0, 2.001, True, True), (2.0, 2.004, True, False), (2.0, 1.996, True, False),
+    (2.0, 2.0, False, False),
+    # C = 0: an absolute 1e-15 allowed, inclusive
+    (0.0, 1e-15, True, True), (0.0, 2e-15, True, False)])
 def test_lmi_ok_accepts_a_relative_1e3_of_the_closed_form_and_definiteness(
-        monkeypatch: pytest.MonkeyPatch, rel_error: float, definite: bool, ok: bool) -> None:
+        monkeypatch: pytest.MonkeyPatch, closed: float, numeric: float, definite: bool,
+        ok: bool) -> None:
     import common.control.bounds as bounds
 
     def fake(inp: BoundInputs, j: int, margin: float = 1e-4) -> dict:
-        return {"C_closed_form": 2.0, "C_numeric": 2.0 * (1 + rel_error),
-                "negative_definite": definite}
+        return {"C_closed_form": closed, "C_numeric": numeric, "negative_definite": definite}
 
     monkeypatch.setattr(bounds, "lmi_check", fake)
     assert bounds.compute_bounds(INP)["lmi_ok"] is ok
+
+
+@pytest.mark.parametrize(("top", "definite"), [(0.5, False), (0.0, False), (-1e-9, True)])
+def test_lmi_check_reports_the_definiteness_of_the_matrix_it_built(
+        monkeypatch: pytest.MonkeyPatch, top: float, definite: bool) -> None:
+    import common.control.bounds as bounds
+
+    monkeypatch.setattr(bounds, "lmi_matrix", lambda *a: np.diag([top, -1.0, -1.0, -1.0, -1.0]))
+    assert bounds.lmi_check(INP, 0)["negative_definite"] is definite
