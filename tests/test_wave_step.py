@@ -263,3 +263,9 @@ def test_a_wave_of_the_wrong_length_is_not_silently_truncated() -> None:
 def test_gains_are_stored_as_tuples_of_floats(key: str) -> None:
     value = getattr(WaveConfig(**{key: [1, 2]}), key)
     assert value == (1.0, 2.0) and type(value) is tuple and type(value[0]) is float
+
+
+def test_a_side_keeps_its_config() -> None:
+    config = WaveConfig(b=B, kp=KP, kd=KD, damping=DAMP)
+    side = WaveScheme(config, cfg("slave"))
+    assert side.config is config and side.c is config
