@@ -227,9 +227,10 @@ def test_bad_options_name_the_key_and_what_is_accepted(key: str, value: object,
                                                       accepted: str) -> None:
     with pytest.raises(ValueError) as err:
         WaveConfig(**{key: value})
-    assert err.value.args[0].startswith(key) and accepted in err.value.args[0]
-    assert repr(value) in err.value.args[0] or str(list(value)) in err.value.args[0] \
-        if isinstance(value, tuple) else repr(value) in err.value.args[0]
+    message = err.value.args[0]
+    assert message.startswith(key) and accepted in message
+    given = str(list(value)) if isinstance(value, tuple) else repr(value)
+    assert given in message  # the value given, as the user wrote it
 
 
 def test_zero_filter_and_drift_are_accepted_and_length_is_checked() -> None:
