@@ -54,5 +54,6 @@ nav:
       - Tests: testing.md
       - Mutation testing: mutation.md
       - 'Mutation: control': mutation-control.md
+      - 'Mutation: schemes and bounds': mutation-schemes.md
       - 'Mutation: receive path and relay': mutation-net.md
       - 'Mutation: review': mutation-review.md
