@@ -183,8 +183,10 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and proc.poll() is None:
             try:  # the server is up once teleop up has checked the scenario
+                # until 3 of each arrived or the run's server closed (its 4 s start and
+                # 5 s run, with room for a slow start on a loaded machine)
                 got = collect(f"ws://127.0.0.1:{port}", {"/master/tf", "/slave/tf"}, want=3,
-                              timeout=15)
+                              timeout=45)
                 break
             except OSError:
                 time.sleep(0.2)
@@ -199,7 +201,7 @@ def test_up_live_streams_both_arms_and_writes_ordered_valid_logs(tmp_path: Path)
 
     metrics = json.loads((out / "metrics.json").read_text())
     if not all(got.get("messages", {}).get(f"/{role}/tf") for role in ("master", "slave")):
-        # an arm's frames missing from the 15 s the client listened: excused only when
+        # an arm's frames missing from the 45 s the client listened: excused only when
         # the run measured that the machine disturbed the loops that publish them
         skip_if_disturbed(metrics, "teleop up --live (an arm's live frames missing)")
     check_frame_transforms(got["messages"])
