@@ -99,21 +99,35 @@ class Session:
                 on_reply(SimpleNamespace(ok=ok))
 
 
+class Script(list[int]):
+    """The scripted ``time_ns`` values, and the ``sleep`` calls recorded."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.sleeps: list[float] = []
+
+
 @pytest.fixture
-def clock(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[int]]:
+def clock(monkeypatch: pytest.MonkeyPatch) -> Iterator[Script]:
     """Script ``time.time_ns`` in clock_sync: append the values it must return, in
     call order; ``sleep`` only records its argument (in ``clock.sleeps``)."""
-    script: list[int] = []
-    sleeps: list[float] = []
+    script = Script()
 
     def time_ns() -> int:
         return script.pop(0)
 
     monkeypatch.setattr(clock_sync, "time", SimpleNamespace(time_ns=time_ns,
-                                                            sleep=sleeps.append))
+                                                            sleep=script.sleeps.append))
     yield script
     # every scripted value was consumed: the code read the clock as often as expected
     assert script == []
+
+
+def served(session: Session | None = None) -> tuple[Session, ClockSyncClient]:
+    """A session (a new one by default) with a clock-sync server up, and a client on it."""
+    session = Session() if session is None else session
+    ClockSyncServer(session)
+    return session, ClockSyncClient(session)
 
 
 def one_exchange(t1: int, t2: int, t3: int, t4: int) -> list[int]:
@@ -233,17 +247,14 @@ def test_one_exchange_through_the_server(clock: list[int]) -> None:
 
 
 def test_exchange_default_timeout_is_one_second(clock: list[int]) -> None:
-    session = Session()
-    ClockSyncServer(session)
+    session, client = served()
     clock += one_exchange(0, 10, 20, 30)
-    assert ClockSyncClient(session).exchange()
+    assert client.exchange()
     assert session.gets[0][0] == DEFAULT_KEY and session.gets[0][2] == 1.0
 
 
 def test_an_inconsistent_reply_is_counted_not_used(clock: list[int]) -> None:
-    session = Session()
-    ClockSyncServer(session)
-    client = ClockSyncClient(session)
+    session, client = served()
     clock += one_exchange(1_000, 900, 800, 1_100)  # t3 < t2
     assert not client.exchange(timeout_s=0.01)
     assert client.estimator.rejected == 1 and client.estimator.n == 0
@@ -257,9 +268,7 @@ def test_only_the_first_reply_to_this_request_counts(clock: list[int]) -> None:
         return [None, msgpack.packb([t1 + 1, t2, t3]), b"\xc1", msgpack.packb([t1, t2]),
                 data, msgpack.packb([t1, t2 + 10_000, t3 + 10_000])]
 
-    session = Session(tamper)
-    ClockSyncServer(session)
-    client = ClockSyncClient(session)
+    session, client = served(Session(tamper))
     # the first genuine reply's t4 is the 5th reading; the others read the clock too
     clock += [1_000, 2_000, 2_100, 1_111, 1_112, 1_113, 1_114, 1_300, 1_400]
     assert client.exchange(timeout_s=0.01)
@@ -270,21 +279,15 @@ def test_only_the_first_reply_to_this_request_counts(clock: list[int]) -> None:
 
 
 def test_no_matching_reply_is_a_failed_exchange(clock: list[int]) -> None:
-    session = Session(lambda data: [msgpack.packb([7, 8, 9])])  # t1 is not ours
-    ClockSyncServer(session)
-    client = ClockSyncClient(session)
+    session, client = served(Session(lambda data: [msgpack.packb([7, 8, 9])]))  # t1: not ours
     clock += [1_000, 2_000, 2_100, 1_300]
     assert not client.exchange(timeout_s=0.01)
     assert client.estimator.n == 0 and client.estimator.rejected == 0
 
 
-def test_sync_runs_n_exchanges_with_pauses_between(clock: list[int],
-                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    sleeps: list[float] = []
-    monkeypatch.setattr(clock_sync.time, "sleep", sleeps.append)
-    session = Session()
-    ClockSyncServer(session)
-    client = ClockSyncClient(session)
+def test_sync_runs_n_exchanges_with_pauses_between(clock: Script) -> None:
+    sleeps = clock.sleeps
+    session, client = served()
     for i in range(3):
         clock += one_exchange(i * 100, i * 100 + 20, i * 100 + 30, i * 100 + 50 + i)
     assert client.sync(n=3, interval_s=0.25, timeout_s=0.1) is client.estimator
@@ -293,13 +296,9 @@ def test_sync_runs_n_exchanges_with_pauses_between(clock: list[int],
     assert client.estimator.n == 3 and client.estimator.delay_ns == 40
 
 
-def test_sync_defaults_32_exchanges_5_ms_apart(clock: list[int],
-                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    sleeps: list[float] = []
-    monkeypatch.setattr(clock_sync.time, "sleep", sleeps.append)
-    session = Session()
-    ClockSyncServer(session)
-    client = ClockSyncClient(session)
+def test_sync_defaults_32_exchanges_5_ms_apart(clock: Script) -> None:
+    sleeps = clock.sleeps
+    session, client = served()
     for _ in range(32):
         clock += one_exchange(0, 10, 20, 30)
     client.sync()

@@ -93,3 +93,17 @@ def test_tip_position_and_jacobian() -> None:
         np.testing.assert_allclose(arm.tip_position(list(q)), tip(q), rtol=1e-12, atol=1e-14)
         jac = np.column_stack([(tip(q + h * e) - tip(q - h * e)) / (2 * h) for e in np.eye(2)])
         np.testing.assert_allclose(arm.tip_jacobian(list(q)), jac, rtol=1e-6, atol=1e-8)
+
+
+def test_chain_points_are_the_base_the_elbow_and_the_tip() -> None:
+    """The drawing's points (the operator page's view): the base at the origin, the
+    elbow l1 along q1, the tip where ``tip`` puts it, all in the plane z = 0."""
+    arm = PlanarArmModel(LINK)
+    rng = np.random.default_rng(15)
+    for _ in range(10):
+        q = rng.uniform(-3, 3, 2)
+        base, elbow, end = arm.chain_points(list(q))
+        assert base == (0.0, 0.0, 0.0)
+        np.testing.assert_allclose(elbow, (LINK.l1 * math.cos(q[0]), LINK.l1 * math.sin(q[0]),
+                                           0.0), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(end, tip(q), rtol=1e-12, atol=1e-14)

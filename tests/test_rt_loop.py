@@ -315,7 +315,6 @@ def test_cpu_split_parts_add_up_to_the_loop_thread_and_the_process() -> None:
     # finish work; the process's other threads 70 us a tick
     cpu.tick_ns = 1000 * 80_000 + 100 * 60_000
     cpu.finish_in_tick_ns = 100 * 60_000
-    cpu.finish_ns = 1000 * 60_000
     cpu.physics_ns, cpu.logs_ns = 1000 * 40_000, 1000 * 20_000
     cpu.wait_ns = 1000 * 150_000 + 900 * 60_000
     cpu.thread_ns = cpu.tick_ns + cpu.wait_ns

@@ -32,27 +32,25 @@ V2 = {"v": 2, "kd": "s2m", "sq": 8, "k": 21, "t": T0 + 5, "sc": "wave", "tau": [
 WAVE = ("q", "u", "E")
 
 
-def v1(**changes: object) -> bytes:
-    """The version-1 map, packed by msgpack, with keys changed or removed (None)."""
-    m = dict(V1)
+def packed(base: dict[str, object], changes: dict[str, object]) -> bytes:
+    """``base`` packed by msgpack, with keys changed or removed (None)."""
+    m = dict(base)
     for key, value in changes.items():
         if value is None:
             m.pop(key)
         else:
             m[key] = value
     return msgpack.packb(m)
+
+
+def v1(**changes: object) -> bytes:
+    """The version-1 map with keys changed or removed (None)."""
+    return packed(V1, changes)
 
 
 def v2(x: object = None, **changes: object) -> bytes:
-    m = dict(V2)
-    if x is not None:
-        m["x"] = x
-    for key, value in changes.items():
-        if value is None:
-            m.pop(key)
-        else:
-            m[key] = value
-    return msgpack.packb(m)
+    """The version-2 map with its extension ``x`` replaced and keys changed or removed."""
+    return packed(V2 if x is None else {**V2, "x": x}, changes)
 
 
 def rejection(data: bytes, expected_kind: str | None = "m2s", scheme: str = "paper",

@@ -143,6 +143,12 @@ class ArmModel(ABC):
     def tip_jacobian(self, q: list[float]) -> Matrix:
         """d tip_position / dq: 3 rows of n, world frame."""
 
+    def chain_points(self, q: list[float]) -> list[tuple[float, float, float]] | None:
+        """The arm's drawing at ``q``: the base, each joint's origin and the tip, in the
+        world frame [m] (None: this model has none). Safe from a thread other than the
+        loop's: it uses no state the loop's calls use."""
+        return None
+
 
 class PlanarArmModel(ArmModel):
     """The paper's 2-DOF planar arm in closed form (the functions above): the fast path.
@@ -179,6 +185,10 @@ class PlanarArmModel(ArmModel):
     def tip_position(self, q: list[float]) -> tuple[float, float, float]:
         _, tip = forward_kinematics((q[0], q[1]), self.link)
         return (tip[0], tip[1], 0.0)
+
+    def chain_points(self, q: list[float]) -> list[tuple[float, float, float]]:
+        elbow, tip = forward_kinematics((q[0], q[1]), self.link)
+        return [(0.0, 0.0, 0.0), (elbow[0], elbow[1], 0.0), (tip[0], tip[1], 0.0)]
 
     def tip_jacobian(self, q: list[float]) -> Matrix:
         l1, l2 = self.link.l1, self.link.l2

@@ -50,6 +50,12 @@ MAX_RATE_UNCERTAINTY = 50e-6
 ROUND_TRIP_WEIGHT_NS = 20_000
 
 
+def exchange_terms(t1: int, t2: int, t3: int, t4: int) -> tuple[int, float, int]:
+    """One exchange's round trip delta [ns], offset theta [ns] and the client's midpoint
+    ``t1 + (t4 - t1) / 2`` at which theta holds (the module doc's formulas)."""
+    return (t4 - t1) - (t3 - t2), ((t2 - t1) + (t3 - t4)) / 2.0, t1 + (t4 - t1) // 2
+
+
 class SkewFilter:
     """Offset and rate of the server's clock against the client's (module doc)."""
 
@@ -156,11 +162,9 @@ class SkewFilter:
 
     def add(self, t1: int, t2: int, t3: int, t4: int) -> str:
         """One exchange; returns its verdict (one of :data:`VERDICTS`, counted)."""
-        rtt = (t4 - t1) - (t3 - t2)
+        rtt, theta, tm = exchange_terms(t1, t2, t3, t4)
         if t4 < t1 or t3 < t2 or rtt < 0 or rtt > self.max_rtt_ns:
             return self._count("inconsistent")
-        theta = ((t2 - t1) + (t3 - t4)) / 2.0
-        tm = t1 + (t4 - t1) // 2
         self.last_theta, self.last_rtt = theta, rtt
         sample = (tm, theta, rtt)
         samples = self._samples

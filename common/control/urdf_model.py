@@ -173,7 +173,7 @@ class UrdfArmModel(ArmModel):
         self._theta = np.concatenate([model.inertias[i].toDynamicParameters()
                                       for i in range(1, model.njoints)])
         self._tip_frame = model.getFrameId(tip_link)
-        self.tip_frame_id = self._tip_frame  # the tip link's frame (the operator page's view)
+        self._chain_data: Any = None  # chain_points' own (another thread's) Pinocchio data
         self._zero = np.zeros(self.n)
         self._regressor = pin.computeJointTorqueRegressor
         self.effort_limits = tuple(float(v) for v in model.effortLimit)
@@ -255,6 +255,15 @@ class UrdfArmModel(ArmModel):
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         x = self.data.oMf[self._tip_frame].translation
         return (float(x[0]), float(x[1]), float(x[2]))
+
+    def chain_points(self, q: list[float]) -> list[tuple[float, float, float]]:
+        if self._chain_data is None:
+            self._chain_data = self.model.createData()
+        model, data = self.model, self._chain_data
+        pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+        points = [data.oMi[j].translation for j in range(1, model.njoints)]
+        points.append(data.oMf[self._tip_frame].translation)
+        return [(0.0, 0.0, 0.0)] + [(float(x[0]), float(x[1]), float(x[2])) for x in points]
 
     def tip_jacobian(self, q: list[float]) -> Matrix:
         j = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float),

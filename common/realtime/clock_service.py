@@ -32,15 +32,19 @@ import threading
 import time
 from typing import Any
 
-from common.control.clock_filter import VERDICTS, SkewFilter, StepWatch, SyncSchedule
+from common.control.clock_filter import (
+    VERDICTS,
+    SkewFilter,
+    StepWatch,
+    SyncSchedule,
+    exchange_terms,
+)
 from common.net.clock_sync import ReplyChecker, decode_request, encode_reply
-from common.realtime.rate_loop import PriorityBudget, demote_calling_thread
+from common.realtime.rate_loop import PriorityBudget
 from common.world.clocks import EmulatedClock, make_clocks
 
 PEER = {"master": "slave", "slave": "master"}
 KEY = "teleop/clock/sync/{role}"
-BURST_INTERVAL_S = 0.01
-UNFITTED_INTERVAL_S = 0.2
 #: requests per regular exchange, the quickest of which reaches the filter (SyncSchedule)
 PROBES = 4
 #: One in this many ticks the estimate's error (against the emulated truth) is recorded.
@@ -54,10 +58,6 @@ MAX_STEP_NS = 3_600 * 10**9
 SYNC_BUDGET_HZ = 200.0
 SYNC_BUDGET_BURST = 20.0
 
-
-def _rtt(stamps: tuple[int, int, int, int]) -> int:
-    t1, t2, t3, t4 = stamps
-    return (t4 - t1) - (t3 - t2)
 
 
 class ClockService:
@@ -81,8 +81,6 @@ class ClockService:
         self.interval_s = setup.sync.interval_ms * 1e-3
         self.filter = SkewFilter(window=setup.sync.window, fit_rate=self.sync_on)
         self.schedule = SyncSchedule(int(round(self.interval_s * 1e9)), self.sync_on,
-                                     burst_ns=int(BURST_INTERVAL_S * 1e9),
-                                     unfitted_ns=int(UNFITTED_INTERVAL_S * 1e9),
                                      probes=PROBES)
         self.checker = ReplyChecker(signer)
         self.signer = signer
@@ -267,7 +265,7 @@ class ClockService:
         (:attr:`SyncSchedule.probe_gap_ns <common.control.clock_filter.SyncSchedule>`
         apart), the one with the smallest round trip to the filter; its verdict (None: no
         genuine reply)."""
-        best: tuple[int, int, int, int] | None = None
+        replies: list[tuple[int, int, int, int]] = []
         gap_s = self.schedule.probe_gap_ns * 1e-9
         epochs = (self.epoch, self.peer_epoch)
         for i in range(max(1, probes)):
@@ -275,11 +273,13 @@ class ClockService:
                 time.sleep(gap_s)
             got = self._probe(timeout_s)
             if (self.epoch, self.peer_epoch) != epochs:  # a step: the earlier probes are
-                epochs, best = (self.epoch, self.peer_epoch), None  # of the old clock
-            if got is not None and (best is None or _rtt(got) < _rtt(best)):
-                best = got
-        if best is None:
+                epochs = (self.epoch, self.peer_epoch)  # of the old clock
+                replies.clear()
+            if got is not None:
+                replies.append(got)
+        if not replies:
             return None
+        best = min(replies, key=lambda stamps: exchange_terms(*stamps)[0])
         with self._lock:
             verdict = self.filter.add(*best)
             self._publish()
@@ -315,8 +315,7 @@ class ClockService:
             if budget is not None:  # a flood of forged replies: within the budget only
                 budget.charge(time.monotonic_ns())
         if budget is not None:
-            demote_calling_thread()
-            budget.high = False
+            budget.release()
         if got is None:
             return None
         t1, t2, t3, peer_epoch, peer_k, peer_ns = got
@@ -328,13 +327,12 @@ class ClockService:
         """Every exchange's round trip and verdict; with emulated clocks also its offset
         against the truth at its midpoint (the review's view of the stamps' quality)."""
         ex = self.ex
-        tm = t1 + (t4 - t1) // 2
+        rtt, theta, tm = exchange_terms(t1, t2, t3, t4)
         own, peer = self.own, self.peer
         true_tm = self.true_of_local(tm)
         ex["ex_t"].append((true_tm - self.zero_ns) * 1e-9)
-        ex["ex_rtt_ns"].append(float((t4 - t1) - (t3 - t2)))
+        ex["ex_rtt_ns"].append(float(rtt))
         if own is not None and peer is not None:
-            theta = ((t2 - t1) + (t3 - t4)) / 2.0
             ex["ex_err_ns"].append(theta - (peer.wall_ns(true_tm) - own.wall_ns(true_tm)))
         ex["ex_verdict"].append(float(VERDICTS.index(verdict)))
 

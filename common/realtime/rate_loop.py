@@ -235,15 +235,20 @@ class PriorityBudget:
     until tokens are back. Genuine traffic (one message a tick) never runs out, and a
     flood gets at most ``rate_hz`` messages a second ahead of the control loops.
     ``over`` counts the messages handled at the loops' priority.
+
+    ``priority`` and ``fallback`` change the two levels (defaults: one above the loops,
+    and the loops' own); a ``fallback`` of 0 is the normal scheduler (a thread that must
+    never delay a tick: :class:`~common.realtime.operator_sources.server_process.BelowLoopsBudget`).
     """
 
     __slots__ = ("burst", "fallback", "high", "over", "priority", "rate_per_ns", "t_ns",
                  "tokens")
 
     def __init__(self, loop_priority: int, rate_hz: float = 2000.0,
-                 burst: float = 20.0) -> None:
-        self.priority = io_priority(loop_priority)
-        self.fallback = loop_priority
+                 burst: float = 20.0, priority: int | None = None,
+                 fallback: int | None = None) -> None:
+        self.priority = io_priority(loop_priority) if priority is None else priority
+        self.fallback = loop_priority if fallback is None else fallback
         self.rate_per_ns = rate_hz * 1e-9
         self.burst = burst
         self.tokens = burst
@@ -265,8 +270,17 @@ class PriorityBudget:
             self.tokens = tokens
             self.over += 1
             if self.high:
-                promote_calling_thread(self.fallback)
+                if self.fallback:
+                    promote_calling_thread(self.fallback)
+                else:
+                    demote_calling_thread()
                 self.high = False
+
+    def release(self) -> None:
+        """Back under the normal scheduler, the bounded work done (the tokens stay)."""
+        if self.high:
+            demote_calling_thread()
+            self.high = False
 
 
 def demote_calling_thread() -> bool:

@@ -115,11 +115,11 @@ class CpuSplit:
     less the loop thread's is every other thread (Zenoh's, the subscriber callback's
     judging, the log sender, the URDF pose logger). ``teleop bench net`` prints it."""
 
-    __slots__ = ("finish_in_tick_ns", "finish_ns", "logs_ns", "physics_ns", "proc0_ns",
-                 "proc_ns", "thread0_ns", "thread_ns", "tick_ns", "wait_ns")
+    __slots__ = ("finish_in_tick_ns", "logs_ns", "physics_ns", "proc0_ns", "proc_ns",
+                 "thread0_ns", "thread_ns", "tick_ns", "wait_ns")
 
     def __init__(self) -> None:
-        self.tick_ns = self.wait_ns = self.finish_ns = self.finish_in_tick_ns = 0
+        self.tick_ns = self.wait_ns = self.finish_in_tick_ns = 0
         self.physics_ns = self.logs_ns = 0
         self.proc0_ns = self.thread0_ns = self.proc_ns = self.thread_ns = 0
 
@@ -138,7 +138,7 @@ class CpuSplit:
         (the wait less the finish work run in it), ``loop_thread``, ``other_threads``
         and ``process``."""
         n = max(1, ticks) * 1e3
-        finish_in_wait = self.finish_ns - self.finish_in_tick_ns
+        finish_in_wait = self.physics_ns + self.logs_ns - self.finish_in_tick_ns
         return {"steps": (self.tick_ns - self.finish_in_tick_ns) / n,
                 "physics": self.physics_ns / n, "logs": self.logs_ns / n,
                 "spin_sleep": max(0, self.wait_ns - finish_in_wait) / n,
@@ -303,9 +303,10 @@ class RealtimeRunner:
             cpu.wait_ns += t_woke - t_cpu
             queue.prepare_until_ns = 0
             while k <= k_wall:
-                finish_before = cpu.finish_ns
-                finish()  # when the wait had no time for it (a late or catch-up tick)
-                cpu.finish_in_tick_ns += cpu.finish_ns - finish_before
+                if self.unfinished is not None:  # the wait had no time for it (late)
+                    finished = cpu.physics_ns + cpu.logs_ns
+                    finish()  # times itself: its share counted as the tick's
+                    cpu.finish_in_tick_ns += cpu.physics_ns + cpu.logs_ns - finished
                 self.step(k, catchup=k < k_wall, lateness_ns=time.monotonic_ns()
                           - loop.deadline_ns(k))
                 k += 1
@@ -357,10 +358,8 @@ class RealtimeRunner:
         if (k + 1) % self.status_every == 0:
             self.report(k, t, t_ns)
         cpu = self.cpu
-        t_end = time.thread_time_ns()
         cpu.physics_ns += t_logs - t_cpu
-        cpu.logs_ns += t_end - t_logs
-        cpu.finish_ns += t_end - t_cpu
+        cpu.logs_ns += time.thread_time_ns() - t_logs
 
     # -- the steps -------------------------------------------------------------------------
 

@@ -35,12 +35,6 @@ from common.control.clock_filter import SkewFilter, StepWatch, SyncSchedule
 from common.world.clocks import ROLES, ClockSetup, make_clocks
 
 PEER = {"master": "slave", "slave": "master"}
-#: The exchange interval while a role's estimate is not trusted (after a reset).
-BURST_INTERVAL_NS = 10_000_000
-#: Start-up: this many exchanges, BURST_INTERVAL_NS apart, before the regular interval.
-STARTUP_EXCHANGES = 4
-#: Until a rate is fitted (SkewFilter.min_span_ns), at most this far apart.
-UNFITTED_INTERVAL_NS = 200_000_000
 #: One in this many ticks, the estimate's error against the truth is recorded.
 RECORD_EVERY = 100
 
@@ -61,14 +55,12 @@ class ClockedPair:
         self._rng = random.Random(seed * 7919 + 17)
         # the same policy as the real-time service's; one probe: the modelled path has no
         # waits for a CPU to filter out
-        self.schedule = SyncSchedule(self.interval_ns, sync_on, startup=STARTUP_EXCHANGES,
-                                     burst_ns=BURST_INTERVAL_NS,
-                                     unfitted_ns=UNFITTED_INTERVAL_NS, probes=1)
+        self.schedule = SyncSchedule(self.interval_ns, sync_on, probes=1)
         # each role's estimate of the peer's clock minus its own (sync off: an offset only)
         self.filters = {r: SkewFilter(window=s.window, fit_rate=sync_on) for r in ROLES}
         self.watch = {r: StepWatch() for r in ROLES}
         self._next = dict.fromkeys(ROLES, 0)  # true time of each role's next exchange
-        self._startup = dict.fromkeys(ROLES, 0)  # exchanges run so far
+        self._exchanges = dict.fromkeys(ROLES, 0)  # exchanges run so far (start-up ones too)
         self._inflight: dict[str, list[tuple[int, tuple[int, int, int, int]]]] = \
             {r: [] for r in ROLES}
         self.drop_below_k = dict.fromkeys(ROLES, -1)  # the peer's tick of its clock step
@@ -108,7 +100,7 @@ class ClockedPair:
             inflight = self._inflight[role]
             while inflight and inflight[0][0] <= t:
                 if filt.add(*inflight.pop(0)[1]) != "ok":  # confirm (or not) at once
-                    self._next[role] = min(self._next[role], t + BURST_INTERVAL_NS)
+                    self._next[role] = min(self._next[role], t + self.schedule.burst_ns)
             if t >= self._next[role]:
                 self._exchange(role, t)
             if not filt.trusted:
@@ -130,8 +122,8 @@ class ClockedPair:
         t4_true = t3_true + d_back
         stamps = (cc.wall_ns(t), cs.wall_ns(t2_true), cs.wall_ns(t3_true), cc.wall_ns(t4_true))
         self._inflight[role].append((t4_true, stamps))
-        done = self._startup[role]
-        self._startup[role] = done + 1
+        done = self._exchanges[role]
+        self._exchanges[role] = done + 1
         # every interval of the client's own clock (its rate error is < 1e-3); sync off:
         # the start-up estimate only
         wait = self.schedule.due_in_ns(self.filters[role], done)

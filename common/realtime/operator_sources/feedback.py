@@ -4,8 +4,8 @@
 stores one tuple (no lock, no copy); the sources' threads read :meth:`OperatorFeedback.view`
 at their own rate (the page at 30 Hz). On a task-space hand the view also holds the
 positions of the arm's joint origins and tip, the master's now and the slave's as the
-master sees it (forward kinematics of the hand's own arm model, on a data object of
-this class's own: the loop's is never touched from another thread), which the page
+master sees it (:meth:`~common.control.arm_model.ArmModel.chain_points` of the hand's
+own arm model, which never touches the loop's state from this thread), which the page
 projects on two planes."""
 
 from __future__ import annotations
@@ -26,36 +26,16 @@ class OperatorFeedback:
             link_lengths = (float(p.l1), float(p.l2))
         self.link_lengths = list(link_lengths)
         self._latest: tuple[Any, ...] | None = None
-        self._fk: Any = None  # (arm, pinocchio data) of a task-space hand, built once
 
     def chain(self, q: list[float] | None) -> list[list[float]] | None:
-        """The points of the arm's drawing at ``q`` [m, world frame]: the base, each joint's
-        origin and the tip (task space; None in joint space, on an arm without a model,
-        or without ``q``)."""
+        """The points of the arm's drawing at ``q`` [m, world frame, to 0.1 mm]: the base,
+        each joint's origin and the tip (the arm model's
+        :meth:`~common.control.arm_model.ArmModel.chain_points`; None in joint space or
+        without ``q``)."""
         hand = getattr(self.operator.live, "hand", None)
         arm = getattr(hand, "arm", None)
-        if q is None or arm is None:
-            return None
-        model = getattr(arm, "model", None)
-        if model is None or not hasattr(model, "njoints"):  # the planar arm, in the plane
-            l1, l2 = self.link_lengths[0], self.link_lengths[1]
-            e = (l1 * math.cos(q[0]), l1 * math.sin(q[0]))
-            t = (e[0] + l2 * math.cos(q[0] + q[1]), e[1] + l2 * math.sin(q[0] + q[1]))
-            return [[0.0, 0.0, 0.0], [e[0], e[1], 0.0], [t[0], t[1], 0.0]]
-        import numpy as np
-        import pinocchio as pin
-
-        if self._fk is None:
-            self._fk = model.createData()
-        data = self._fk
-        pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
-        points = [[0.0, 0.0, 0.0]] + [
-            [round(float(v), 4) for v in data.oMi[j].translation]
-            for j in range(1, model.njoints)]
-        tip_frame = getattr(arm, "tip_frame_id", None)
-        if tip_frame is not None:
-            points.append([round(float(v), 4) for v in data.oMf[tip_frame].translation])
-        return points
+        points = None if q is None or arm is None else arm.chain_points(q)
+        return None if points is None else [[round(v, 4) for v in p] for p in points]
 
     def offer(self, t: float, q: list[float], tau_cmd: list[float], tau_op: list[float],
               peer_q: list[float] | None, delay_s: float, safety: str) -> None:

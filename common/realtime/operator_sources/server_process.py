@@ -30,7 +30,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
-import struct
 import subprocess
 import sys
 import threading
@@ -40,6 +39,12 @@ import orjson
 
 from common.errors import TeleopError
 from common.realtime.operator_sources.slots import Slot, shared_memory
+from common.realtime.rate_loop import (
+    PriorityBudget,
+    demote_calling_thread,
+    io_priority,
+    promote_calling_thread,
+)
 
 #: The shared memory: the newest accepted input, the counters, the page's view.
 INPUT_SLOT = (0, 8 << 10)
@@ -64,9 +69,6 @@ class RemoteInputs:
     def __init__(self, inputs: Slot, counts: Slot) -> None:
         self.inputs = inputs
         self.counts_slot = counts
-        self._mem = inputs.mem  # the loop's fast path reads the count word directly
-        self._count_at = inputs.offset + 8
-        self._unpack = struct.Struct("<Q").unpack_from
         self.taken = 0  # the child's accepted count at the input the loop took last
         self.skipped = 0  # accepted by the child, replaced before a tick took them
         self._final: dict[str, Any] | None = None
@@ -74,7 +76,7 @@ class RemoteInputs:
     def poll(self) -> tuple[int, str, Any] | None:
         """The newest input the child accepted since the last poll (arrival ns, source,
         (target, velocity, clutch)), or None; never blocks."""
-        if self._unpack(self._mem, self._count_at)[0] == self.taken:  # the common case
+        if self.inputs.count() == self.taken:  # the common case: one 8-byte read
             return None
         got = self.inputs.read()
         if got is None:  # the child is writing it: the next tick takes it
@@ -179,8 +181,6 @@ class OperatorServer:
         waited for the lock (the likely cause of one run, load average 16, in which the
         master missed 9.5 % of its ticks during a flood and the slave 0.14 %)."""
         if self.rt_priority:
-            from common.realtime.rate_loop import io_priority, promote_calling_thread
-
             promote_calling_thread(io_priority(self.rt_priority))
         period = 1.0 / VIEW_HZ
         n = 0
@@ -245,55 +245,30 @@ def _child_mailbox(limits: Any, m: int, max_input_hz: float, inputs: Slot) -> An
     return PublishingMailbox(limits, m, max_input_hz)
 
 
-class BelowLoopsBudget:
+class BelowLoopsBudget(PriorityBudget):
     """The child's page-server thread: SCHED_FIFO one priority *below* the loops within a
     budget of ``rate_hz`` units of work a second (frames, handshakes, feedback messages),
-    the normal scheduler beyond it.
+    the normal scheduler beyond it (:class:`~common.realtime.rate_loop.PriorityBudget`'s
+    bucket, at these two levels).
 
     Below the loops it never delays a tick; above every normal process it stays
     responsive on a loaded machine (at nice :data:`CHILD_NICE` alone, under load average
     14, it did not answer a WebSocket handshake within a second). A flood exhausts the
-    budget and is then read only with what the normal scheduler leaves it.
-    (:class:`~common.realtime.rate_loop.PriorityBudget` is the same bucket for threads
-    that run above the loops.)"""
+    budget and is then read only with what the normal scheduler leaves it; ``over``
+    counts the units of work done there."""
+
+    __slots__ = ()
 
     def __init__(self, loop_priority: int, rate_hz: float = 1000.0,
                  burst: float = 20.0) -> None:
-        self.priority = max(1, loop_priority - 1)
-        self.rate_per_ns = rate_hz * 1e-9
-        self.burst = burst
-        self.tokens = burst
-        self.t_ns = 0
-        self.high = False
-        self.over = 0  # units of work done under the normal scheduler
-
-    def charge(self, now_ns: int) -> None:
-        """Pay for one unit of work at ``now_ns`` (monotonic ns)."""
-        tokens = self.burst
-        if self.t_ns:
-            tokens = min(tokens, self.tokens + (now_ns - self.t_ns) * self.rate_per_ns)
-        self.t_ns = now_ns
-        try:
-            if tokens >= 1.0:
-                self.tokens = tokens - 1.0
-                if not self.high:
-                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
-                    self.high = True
-            else:
-                self.tokens = tokens
-                self.over += 1
-                if self.high:
-                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-                    self.high = False
-        except (AttributeError, OSError):  # not permitted here: the normal scheduler
-            self.high = False
+        super().__init__(loop_priority, rate_hz, burst, priority=max(1, loop_priority - 1),
+                         fallback=0)
 
 
 def _lower_priority() -> None:
     """Below the loops: the normal scheduler (not a real-time class a parent may have
     had) and nice :data:`CHILD_NICE`."""
-    with contextlib.suppress(AttributeError, OSError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    demote_calling_thread()
     with contextlib.suppress(OSError):
         os.nice(CHILD_NICE)
 
