@@ -80,10 +80,12 @@ from netem.profiles import ConstantConfig, TraceConfig
 DIRECTIONS = ("m2s", "s2m")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULT_PREFIX = "teleop"
-MAX_WAIT_S = 0.05
+MAX_WAIT_S = 0.05  # the scheduler re-checks stop/duration at least this often
 #: Payloads longer than this are dropped on arrival, before any decoding (the wire
 #: messages are ~200 bytes; ``--max-bytes`` changes it).
-MAX_PAYLOAD_BYTES = 4096  # the scheduler re-checks stop/duration at least this often
+MAX_PAYLOAD_BYTES = 4096
+#: How long a stop waits for Zenoh's session close (after the log is complete).
+SESSION_CLOSE_WAIT_S = 5.0
 LOG_NAME = "relay.mcap"
 
 _INT_OR_NULL: dict[str, Any] = {"type": ["integer", "null"]}
@@ -376,15 +378,29 @@ class Relay:
         self._wake.set()
 
     def close(self) -> None:
-        """Undeclare, close the session, write the stats message and close the MCAP."""
+        """Write the stats message and close the MCAP, then undeclare and close the session
+        (the log first: a session close that does not return cannot cost the log; it is
+        left behind after :data:`SESSION_CLOSE_WAIT_S`, and the program exits without it)."""
         if self._closed:
             return
         self._closed = True
-        from common.net.zenoh_io import close_session
-
+        self._close_log()
         if self.session is not None:
+            from common.net.zenoh_io import close_session
+
             ents = [x for d in self.dirs.values() for x in (d.subscriber, d.publisher)]
-            close_session(self.session, *ents)
+            closer = threading.Thread(target=close_session, args=(self.session, *ents),
+                                      name="relay-session-close", daemon=True)
+            closer.start()
+            closer.join(SESSION_CLOSE_WAIT_S)
+            if closer.is_alive():
+                self._say(f"relay: warning: the Zenoh session did not close within "
+                          f"{SESSION_CLOSE_WAIT_S:g} s; exiting without it (the log is "
+                          "complete)")
+
+    def _close_log(self) -> None:
+        """The packets still open, the stats message and the MCAP's end (packets arriving
+        now are no longer published: :meth:`run` detached the callbacks)."""
         if self.log is not None:
             self._write_finished()
             now = time.time_ns()

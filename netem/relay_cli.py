@@ -160,7 +160,10 @@ def cmd_relay(args: argparse.Namespace) -> int:
     import zenoh
 
     from common.errors import TeleopError
+    from common.realtime.rate_loop import dump_stacks_on_request
     from netem.relay import run_relay
+
+    dump_stacks_on_request()
 
     try:
         opts = options_from_args(args)

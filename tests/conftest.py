@@ -9,6 +9,7 @@ import multiprocessing as mp
 import os
 import signal
 import subprocess
+import time
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -182,6 +183,22 @@ def kill_process_groups(*procs: subprocess.Popen) -> None:
     for proc in procs:
         with contextlib.suppress(subprocess.TimeoutExpired, ValueError):
             proc.communicate(timeout=10)
+
+def communicate_or_dump(proc: subprocess.Popen, timeout: float, name: str) -> tuple[str, str]:
+    """``proc.communicate(timeout)`` (stdout and stderr piped as text); a program that has
+    not stopped by then is asked for its threads' stacks (SIGUSR1, ``dump_stacks_on_request``),
+    killed, and the test fails with where it was waiting."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, signal.SIGUSR1)
+        time.sleep(1.0)
+        kill_process_groups(proc)
+        out, err = proc.communicate()
+        pytest.fail(f"{name} did not stop within {timeout:g} s of being told to; its threads "
+                    f"then:\n{(err or '')[-6000:]}\nstdout: {(out or '')[-1000:]}")
+
 
 #: Process groups a test started (``start_new_session=True``) and may leave running:
 #: every one is SIGKILLed after the test, pass or fail.

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import kill_process_groups, raw_mcap_series
+from conftest import communicate_or_dump, kill_process_groups, raw_mcap_series
 from rt_procs import (
     finish,
     launch,
@@ -212,7 +212,8 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
     env = _env()
     relay = subprocess.Popen([sys.executable, "-m", "netem", *sets, "--listen", ep, "--out",
                               str(tmp_path), "--duration", "40"], env=env,
-                             stdout=subprocess.PIPE, text=True, start_new_session=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
     procs = []
     try:
         assert relay.stdout is not None
@@ -237,12 +238,13 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
         m_out, m_err = master.communicate(timeout=60)
         s_out, s_err = slave.communicate(timeout=60)
         relay.send_signal(signal.SIGINT)
-        relay.communicate(timeout=30)
+        r_out, _ = communicate_or_dump(relay, 30, "the relay")
     finally:  # after a timeout or failure: nothing left running
         kill_process_groups(relay, *procs)
     assert master.returncode in (0, 130), m_err[-2000:]
     assert slave.returncode == 0, s_err[-2000:]
     assert "starting together" in m_err and "start announced" in s_err
+    assert "relay: stopped after" in r_out, r_out[-2000:]
     summary = json.loads(next(ln for ln in s_out.splitlines()
                               if ln.startswith("SUMMARY "))[8:])
     assert summary["ticks"] == 5000

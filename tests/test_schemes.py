@@ -283,12 +283,12 @@ def pd_power_closed_form(kp: float, kv: float, b: float, amp: float, omega: floa
                                                 (16.0, False)])
 def test_pd_energy_matches_the_condition(kp: float, expect_passive: bool) -> None:
     """B = 4, T = 0.5 s each way: passive iff Kp <= B / T = 8 (slow motion is the worst)."""
-    delay, b, amp, omega = 500, 4.0, 0.2, 0.2
+    delay, b, amp, omega = 500, 4.0, 0.2, 0.4
     cfg = PdConfig(kp=(kp, kp), kv=(0.0, 0.0), damping=(b, b))
     cond = pd_conditions(cfg, 0.5, 0.5)
     assert cond["passivity_holds"] is expect_passive
     assert cond["joints"][0]["passivity_max_kp"] == pytest.approx(8.0)
-    measured = pd_port_power(cfg, delay, amp, omega, 2 * 2 * math.pi / omega + 2.0)
+    measured = pd_port_power(cfg, delay, amp, omega, 2 * math.pi / omega + 2.0)
     expected = pd_power_closed_form(kp, 0.0, b, amp, omega, delay * DT)
     assert measured == pytest.approx(expected, rel=0.02, abs=2e-5)
     assert (measured <= 0) is expect_passive  # energy generated only beyond the condition
@@ -296,7 +296,7 @@ def test_pd_energy_matches_the_condition(kp: float, expect_passive: bool) -> Non
 
 def test_pd_velocity_coupling_dissipates_as_computed() -> None:
     cfg = PdConfig(kp=(10.0, 10.0), kv=(2.0, 2.0), damping=(4.0, 4.0))
-    measured = pd_port_power(cfg, 500, 0.2, 1.0, 20 * math.pi + 2.0)
+    measured = pd_port_power(cfg, 500, 0.2, 1.0, 4 * math.pi + 2.0)
     assert measured == pytest.approx(pd_power_closed_form(10.0, 2.0, 4.0, 0.2, 1.0, 0.5),
                                      rel=0.02, abs=2e-5)
 

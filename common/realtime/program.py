@@ -392,7 +392,9 @@ def run_program(role: str, body: Any, argv: list[str] | None = None) -> int:
     line on stderr and exit status 2 (Zenoh's refusals included)."""
     from common.errors import TeleopError
     from common.realtime.options import parse_options
+    from common.realtime.rate_loop import dump_stacks_on_request
 
+    dump_stacks_on_request()
     try:
         opts = parse_options(role, argv)
     except TeleopError as exc:

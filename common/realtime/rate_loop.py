@@ -13,8 +13,10 @@
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -299,6 +301,14 @@ def reset_scheduler() -> None:
     """Return this process to SCHED_OTHER (undo :func:`try_realtime`)."""
     if hasattr(os, "sched_setscheduler"):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def dump_stacks_on_request() -> None:
+    """On SIGUSR1, print every thread's Python stack to stderr and go on running: how to see
+    where a program that does not stop is waiting (``kill -USR1 PID``; the tests use it
+    before they kill a program that outlived its stop)."""
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def freeze_gc(disable: bool = False) -> None:
