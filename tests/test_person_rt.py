@@ -30,10 +30,13 @@ from common.logs.live import foxglove_available
 ROOT = Path(__file__).resolve().parents[1]
 DELAY_S = 0.1
 TARGET_J1 = 0.6
-DURATION_S = 7.0
-#: what the test needs of the run after the clutch is engaged (the flood's second, the
-#: page's samples, the hand's let-go after the page closes)
-ENGAGED_S = 4.5
+DURATION_S = 8.0
+#: what the test needs of the run after the clutch is engaged (the flood's two seconds,
+#: the page's samples, the hand's let-go after the page closes)
+ENGAGED_S = 5.5
+#: how long the client floods: a 0.1 % target over 2000 ticks allows two missed ticks
+#: (over one second, one: a rate that short is judged by chance)
+FLOOD_S = 2.0
 #: the real-time target: missed ticks of a loop (docs/benchmarks.md)
 RT_TARGET = 0.001
 
@@ -147,10 +150,10 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
         browser.evaluate("document.getElementById('clutch').click()")
         browser.evaluate(f"(() => {{ const s = document.getElementById('j1'); s.value = "
                          f"{TARGET_J1}; s.dispatchEvent(new Event('input')); return 1; }})()")
-        flood = threading.Thread(target=_flood, args=(f"ws://127.0.0.1:{port}/ws", 1.0, sent))
+        flood = threading.Thread(target=_flood, args=(f"ws://127.0.0.1:{port}/ws", FLOOD_S, sent))
         time.sleep(0.5)
         flood.start()
-        for _ in range(12):
+        for _ in range(14):
             time.sleep(0.25)
             seen.append(_page_values(browser))
         flood.join(30)
@@ -211,7 +214,7 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
     # the flood's junk was rejected and counted by reason; nothing crashed
     rej = op["rejected"]
     # (the server cut the flood after 5 + 20 frames, then refused it for a second)
-    assert sent["end_ns"] - sent["start_ns"] >= 0.9e9 and sent["n"] >= 25, sent
+    assert sent["end_ns"] - sent["start_ns"] >= 0.9 * FLOOD_S * 1e9 and sent["n"] >= 25, sent
     for reason in ("non_finite", "out_of_range", "malformed", "oversize"):
         assert rej[reason] > 0, rej
     assert rej["oversize"] == sent["big"]  # each 1 MB frame closed its connection, counted
@@ -246,11 +249,11 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
                     f"loops missed up to {rest:.2%} of their ticks outside the flood and the "
                     f"slave, which the flood does not reach, {slave_during:.2%} during it "
                     f"({flood_missed}): the flood's effect on the master is not judged")
-    # (the flood's reconnects within its second depend on this process keeping up: judged
+    # (the flood's reconnects within its seconds depend on this process keeping up: judged
     # on an undisturbed run, as the loops are)
     assert sent["connections"] > 1 and sent["refused"] > 0, sent
     during_frac, _rest, n = flood_missed["master"]
-    assert n > 500 and during_frac <= RT_TARGET, flood_missed
+    assert n > 0.5 * FLOOD_S * 1000 and during_frac <= RT_TARGET, flood_missed
 
 
 @pytest.mark.skipif(not foxglove_available(), reason="the live extra (foxglove-sdk)")

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import gc
 import os
@@ -306,9 +307,11 @@ def reset_scheduler() -> None:
 def dump_stacks_on_request() -> None:
     """On SIGUSR1, print every thread's Python stack to stderr and go on running: how to see
     where a program that does not stop is waiting (``kill -USR1 PID``; the tests use it
-    before they kill a program that outlived its stop)."""
+    before they kill a program that outlived its stop). Nothing where stderr is not a file
+    (a program run inside another whose stderr is captured)."""
     if hasattr(signal, "SIGUSR1"):
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        with contextlib.suppress(AttributeError, OSError, ValueError):  # no fileno()
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def freeze_gc(disable: bool = False) -> None:
