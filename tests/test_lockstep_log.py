@@ -162,8 +162,9 @@ def test_a_writer_that_cannot_write_its_file_is_one_clear_error(tmp_path: Path) 
 
 def test_a_writer_that_dies_during_a_run_stops_the_run_with_a_clear_error(
         tmp_path: Path) -> None:
-    """A writer killed mid-run: once the ring is full the engine raises a one-line error
-    naming the writer, instead of waiting for ever; the other side's file is complete."""
+    """A writer killed mid-run: at the next batch sent to it (its pipe broken), or once
+    the ring is full, the engine raises a one-line error naming the writer, instead of
+    failing with the pipe's error or waiting for ever; the other side's file is complete."""
     import os
     import signal
 
@@ -174,6 +175,7 @@ def test_a_writer_that_dies_during_a_run_stops_the_run_with_a_clear_error(
     sink = _sink(tmp_path, batch=1)
     slave = sink._writers.pair[1]
     os.kill(slave.proc.pid, signal.SIGKILL)
+    slave.proc.wait(10)  # gone: its end of the pipe is closed
     rec = record_from_row([0.0] * 29)
     with pytest.raises(RuntimeError, match=r"writer lockstep-log-slave stopped reading"):
         for _ in range(10 * sink._slots):

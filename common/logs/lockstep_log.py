@@ -497,8 +497,18 @@ class LockstepLogSink:
         if (n_joints, n_params) != (2, 3):
             self._set_layout(n_joints, n_params)
         for w in self._writers.pair:
-            w.send.send_bytes(LAYOUT_MARK + json.dumps(self._layouts[w.role]).encode())
+            self._post(w.role, LAYOUT_MARK + json.dumps(self._layouts[w.role]).encode())
         self._layout_sent = True
+
+    def _post(self, role: str, data: bytes) -> None:
+        """Send ``data`` to ``role``'s writer; a writer that is gone (a broken pipe) stops
+        the run with the one-line error that names it, as a full ring does."""
+        try:
+            self._send[role].send_bytes(data)
+        except OSError:
+            self._closed = True
+            writer = next(w for w in self._writers.pair if w.role == role)
+            raise self._writers.fail(writer, "stopped reading the ticks") from None
 
     def add(self, rec_m: TickRecord, rec_s: TickRecord,
             contact: dict[str, float] | None = None, scheme_m: list[float] | None = None,
@@ -536,8 +546,8 @@ class LockstepLogSink:
         self._wait_released(self._shipped - self._slots + 1)
         self._ring[start:start + size] = memoryview(self._buf)[:size]
         note = BATCH.pack(start, size)
-        for pipe in self._send.values():
-            pipe.send_bytes(note)
+        for role in self._send:
+            self._post(role, note)
         self._shipped += 1
         self._slot = RING_DATA + self._shipped % self._slots * self._slot_bytes
         self._off = 0
@@ -564,11 +574,10 @@ class LockstepLogSink:
         order after the ticks queued so far."""
         if self._off:
             self._ship()
-        pipe = self._send[role]
-        pipe.send_bytes(EVENT_MARK)
+        self._post(role, EVENT_MARK)
         # pickled, not JSON: the run's closing summary holds a delay per tick (15k for
         # paper-sim), which json.dumps took ~0.8 ms to write (pickle 0.14), while the run waits
-        pipe.send_bytes(pickle.dumps((topic, t_ns, msg), pickle.HIGHEST_PROTOCOL))
+        self._post(role, pickle.dumps((topic, t_ns, msg), pickle.HIGHEST_PROTOCOL))
 
     def close(self) -> None:
         """Ship what is left, tell the writers to finish, wait (up to the sink's
