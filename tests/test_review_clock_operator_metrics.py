@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from common.errors import RunError
 from common.review import clocks, operator
 from tests.synthetic_run import bound_at, run, side
 
@@ -96,6 +97,45 @@ def test_clock_figures_with_the_tick_of_the_run() -> None:
     assert got["delay_meas_err"]["s2m"]["over_tick_s"] == 0.0
     got = clocks.clock_metrics(clock_run(master_msg=clock_msg(), dt="0.0014"), (0.0, 1.0))
     assert got["delay_meas_err"]["s2m"]["over_tick_s"] == pytest.approx(0.2)
+
+
+def test_an_error_of_exactly_one_tick_is_not_over_a_tick() -> None:
+    # 2 ms ticks; errors 2, 2 (exactly one tick: not over it) and 2.5 ms at 0, 0.1, 0.2 s:
+    # only the last exceeds a tick, a stretch of one sample (0 s); 2.0000001 ms would make
+    # it 0.2 s (2_000_000 ns x 1e-9 is 0.002 exactly in binary64)
+    msg = clock_msg(err_t=[0.0, 0.1, 0.2], err_ns=[2_000_000, -2_000_000, 2_500_000])
+    got = clocks.clock_metrics(clock_run(master_msg=msg, dt="0.002"), (0.0, 1.0))
+    assert got["delay_meas_err"]["s2m"]["over_tick_s"] == 0.0
+    msg = clock_msg(err_t=[0.0, 0.1, 0.2], err_ns=[2_000_001, -2_000_001, 2_500_000])
+    got = clocks.clock_metrics(clock_run(master_msg=msg, dt="0.002"), (0.0, 1.0))
+    assert got["delay_meas_err"]["s2m"]["over_tick_s"] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize(("over", "role", "lengths"), [
+    # a list missing beside full ones: the writers append to a group's lists together
+    ({"rec_t": None}, "master", "rec_t 0, offset_est_ns 4, offset_true_ns 4"),
+    ({"offset_est_ns": None}, "slave", "rec_t 4, offset_est_ns 0, offset_true_ns 4"),
+    ({"offset_true_ns": [1.0]}, "master", "rec_t 4, offset_est_ns 4, offset_true_ns 1"),
+    ({"rec_t": 0.5}, "slave", "rec_t not a list, offset_est_ns 4, offset_true_ns 4"),
+    ({"err_t": None}, "master", "err_t 0, err_ns 5"),
+    ({"err_ns": [1, 2, 3]}, "slave", "err_t 5, err_ns 3"),
+    ({"trusted": [1.0]}, "master", "rec_t 4, trusted 1"),
+])
+def test_a_damaged_clock_message_is_named_in_one_line(over, role, lengths) -> None:
+    msg = clock_msg()
+    for key, value in over.items():
+        if value is None:
+            del msg[key]
+        else:
+            msg[key] = value
+    keys = lengths.replace(" not a list", "").split(", ")
+    names = ", ".join(k.split(" ")[0] for k in keys)
+    runs = clock_run(master_msg=msg) if role == "master" else clock_run(slave_msg=msg)
+    with pytest.raises(RunError) as err:
+        clocks.clock_metrics(runs, (0.0, 1.0))
+    assert str(err.value) == (
+        f"{role}.mcap: /{role}/clock: the lists {names} must be lists of numbers of one "
+        f"length, one entry per sample ({lengths})")
 
 
 def test_a_clock_message_without_samples() -> None:

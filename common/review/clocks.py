@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from common.errors import RunError
 from common.review.run_data import RunData
 
 ROLES = ("master", "slave")
@@ -60,6 +61,23 @@ def longest_stretch(t: np.ndarray, bad: np.ndarray) -> float:
     return best
 
 
+def sample_lists(m: dict[str, Any], role: str, keys: tuple[str, ...]) -> list[np.ndarray]:
+    """The clock message's sample lists ``keys`` as float arrays (a missing list: none).
+
+    The writers (:mod:`common.world.lockstep_clock`, :mod:`common.realtime.clock_service`)
+    append to each group's lists together, so they are of one length; anything else (a
+    list missing beside full ones, a number for a list) is a damaged message:
+    :class:`RunError` naming the file, the topic and each list's length.
+    """
+    cols = [np.asarray(m.get(k, []), dtype=float) for k in keys]
+    if all(c.ndim == 1 for c in cols) and len({c.size for c in cols}) == 1:
+        return cols
+    sizes = ", ".join(f"{k} {c.size if c.ndim == 1 else 'not a list'}"
+                      for k, c in zip(keys, cols, strict=True))
+    raise RunError(f"{role}.mcap: /{role}/clock: the lists {', '.join(keys)} must be "
+                   f"lists of numbers of one length, one entry per sample ({sizes})")
+
+
 def _dt(run: RunData) -> float:
     try:
         return float(run.master.metadata.get("dt", "0.001"))
@@ -77,14 +95,15 @@ def clock_metrics(run: RunData, window: tuple[float, float]) -> dict[str, Any]:
     clock: dict[str, Any] = {}
     meas: dict[str, Any] = {}
     for role, m in msgs.items():
-        t = np.asarray(m.get("rec_t", []), dtype=float)
+        t, est, true = sample_lists(m, role, ("rec_t", "offset_est_ns", "offset_true_ns"))
         keep = (t >= a - 1e-9) & (t <= b + 1e-9)
-        err = np.abs(np.asarray(m.get("offset_est_ns", []), dtype=float)
-                     - np.asarray(m.get("offset_true_ns", []), dtype=float))[keep] * 1e-9
+        err = np.abs(est - true)[keep] * 1e-9
         filt = m.get("filter") or {}
         rate = m.get("rate_est_ppm") or [float("nan")]
         rate_true = m.get("rate_true_ppm") or [float("nan")]
-        trusted = np.asarray(m.get("trusted", []), dtype=float)
+        # the estimate's trusted flag per sample (a log written before it had none)
+        trusted = (sample_lists(m, role, ("rec_t", "trusted"))[1] if "trusted" in m
+                   else np.ones_like(t))
         clock[role] = {
             "sync": bool(m.get("sync")),
             "offset_err_max_s": float(err.max()) if err.size else float("nan"),
@@ -93,15 +112,15 @@ def clock_metrics(run: RunData, window: tuple[float, float]) -> dict[str, Any]:
             "resets": int(filt.get("resets", 0)), "steps_s": list(m.get("steps_s", [])),
             "held": int(m.get("held", 0)) + int(m.get("dropped_pre_step", 0)),
             "untrusted_s": int(m.get("untrusted_ticks", 0)) * dt,
-            "untrusted_samples": int((trusted[keep] < 0.5).sum()) if trusted.size else 0,
+            "untrusted_samples": int((trusted[keep] < 0.5).sum()),
             "rejected": {v: int(filt.get(f"n_{v}", 0))
                          for v in ("inconsistent", "rtt", "deviation")},
             # real time: sync replies dropped before the filter (forged, replayed, malformed)
             "replies_rejected": {v: int(filt.get(f"reply_{v}", 0))
                                  for v in ("auth", "replay", "malformed")},
         }
-        te = np.asarray(m.get("err_t", []), dtype=float)
-        e = np.asarray(m.get("err_ns", []), dtype=float) * 1e-9
+        te, e = sample_lists(m, role, ("err_t", "err_ns"))
+        e = e * 1e-9
         keep_e = (te >= a - 1e-9) & (te <= b + 1e-9)
         te, e = te[keep_e], e[keep_e]
         mag = np.abs(e)
