@@ -141,9 +141,12 @@ def test_review_loads_the_run_and_its_reference(monkeypatch) -> None:
     got = report.review(Path("run-a"), reference=Path("ideal-b"))
     assert loaded[1:] == [(Path("run-a"), True), (Path("ideal-b"), True)]
     tr = got["transparency"]
-    assert tr["reference"] == "ideal-b"
+    assert tr["reference"] == "ideal-b" and tr["samples"] == 4  # no window: every tick
     # the same signals: no distance from the reference
     assert all(v == 0.0 for k, v in tr.items() if isinstance(v, float)), tr
+    got = report.review(Path("run-a"), (0.4, 1.1), cache=False, reference=Path("ideal-b"))
+    assert loaded[3:] == [(Path("run-a"), False), (Path("ideal-b"), False)]
+    assert got["transparency"]["samples"] == 2  # 0.5 and 1.0 s
 
 
 @pytest.mark.parametrize(("text", "window"), [
@@ -184,3 +187,5 @@ def test_format_table() -> None:
     assert format_table({"run": {"valid": True}, "x": 1}) == (
         "  run VALID\n  run.valid  True\n  x          1")
     assert format_table({"x": 1}) == "  x  1"
+    # invalid without reasons given: the head line still says so
+    assert format_table({"run": {"valid": False}}) == "  run NOT VALID: \n  run.valid  False"
