@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import pytest
 
 from common.logs.mcap_log import McapLog
-from common.review import relay_log
+from common.review import relay_log, run_cache
 from netem.relay import PACKET_SCHEMA, STATS_SCHEMA
 
 MS = 1_000_000
@@ -31,12 +32,12 @@ def packet(index: int, delays_ms: list[float], released: int, errors_us: list[in
             "unreleased": len(delays_ms) - released if not dropped else 0}
 
 
-#: m2s: a plain packet (50 ms, released 3 us late), a dropped one, a duplicate (40 and
-#: 60 ms; 1 and 5 us), an undecodable one (70 ms; 2 us), a duplicate of which the run's
-#: end left the second copy (90 ms) unreleased (80 ms; 4 us)
-M2S = [packet(0, [50], 1, [3]), packet(1, [], 0, [], dropped=True),
-       packet(2, [40, 60], 2, [1, 5]), packet(3, [70], 1, [2], decodable=False),
-       packet(4, [80, 90], 1, [4])]
+#: m2s: a duplicate of which the run's end left the second copy (90 ms) unreleased (80 ms,
+#: released 4 us late), a plain packet (50 ms; 3 us), a dropped one, a duplicate (40 and
+#: 60 ms; 1 and 5 us), an undecodable one (70 ms; 2 us)
+M2S = [packet(0, [80, 90], 1, [4]), packet(1, [50], 1, [3]),
+       packet(2, [], 0, [], dropped=True), packet(3, [40, 60], 2, [1, 5]),
+       packet(4, [70], 1, [2], decodable=False)]
 
 
 def same(a: dict, b: dict) -> bool:
@@ -60,20 +61,24 @@ def write_log(path: Path, final: dict | None) -> Path:
 def test_the_figures_of_each_direction(tmp_path: Path) -> None:
     final = {"m2s": {"oversized": 3}, "s2m": {"received": 0}}
     path = write_log(tmp_path / relay_log.LOG_NAME, final)
-    got = relay_log.relay_stats(tmp_path, cache=False)  # the run folder: its relay.mcap
+    with warnings.catch_warnings():  # an empty direction's figures are NaN, not warned
+        warnings.simplefilter("error")
+        got = relay_log.relay_stats(tmp_path, cache=False)  # the run folder: its relay.mcap
+    assert not run_cache.cache_path(path, "review-summary").exists()  # cache=False
     assert got["complete"] is True and got["final"] == final
     m = got["m2s"]
     assert {k: m[k] for k in ("packets", "delivered", "dropped", "duplicated",
                               "undecodable", "unreleased", "oversized")} == {
         "packets": 5, "delivered": 5, "dropped": 1, "duplicated": 2, "undecodable": 1,
         "unreleased": 1, "oversized": 3}
-    # release errors 3, 1, 5, 2, 4 us: p50 3, p99 at rank 3.96 of the sorted 1..5
+    # release errors 4, 3, 1, 5, 2 us: p50 3, p99 at rank 3.96 of the sorted 1..5
     assert m["release_err_p50_us"] == pytest.approx(3.0)
     assert m["release_err_p99_us"] == pytest.approx(4.96)
     assert m["release_err_max_us"] == pytest.approx(5.0)
-    # the configured delay of the released copies: 50, 40, 60, 70, 80 ms (not the 90)
-    assert m["delay_mean_ms"] == pytest.approx(60.0)
-    assert m["delay_std_ms"] == pytest.approx(math.sqrt((100 + 400 + 0 + 100 + 400) / 5))
+    # the configured delay of the released copies: 80, 50, 40, 60, 70 ms (not the 90)
+    assert m["delay_mean_ms"] == pytest.approx(60.0, rel=1e-12)
+    assert m["delay_std_ms"] == pytest.approx(math.sqrt((400 + 100 + 400 + 0 + 100) / 5),
+                                              rel=1e-12)
     s = got["s2m"]  # no packet
     assert {k: s[k] for k in ("packets", "delivered", "dropped", "duplicated",
                               "undecodable", "unreleased", "oversized")} == dict.fromkeys(
@@ -97,6 +102,7 @@ def test_the_figures_are_cached_beside_a_complete_log(tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     path = write_log(tmp_path / "relay.mcap", {"m2s": {}, "s2m": {}})
     first = relay_log.relay_stats(path)
+    assert run_cache.cache_path(path, "review-summary").exists()
     reads = []
     plain = relay_log._read_relay_stats
     monkeypatch.setattr(relay_log, "_read_relay_stats",
