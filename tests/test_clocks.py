@@ -13,6 +13,7 @@ from conftest import run_lockstep_many
 
 from common.cli import main
 from common.control.clock_filter import SkewFilter, StepWatch
+from common.lockstep import run_lockstep
 from common.net.clock_sync import ReplyChecker, decode_request, encode_reply
 from common.net.msg_auth import MessageSigner
 from common.review.report import compute_metrics, error_signals
@@ -299,20 +300,85 @@ def clock_runs(tmp_path_factory):
     return {name: (run, compute_metrics(run)) for name, run in runs.items()}
 
 
-def test_with_sync_the_run_is_the_perfect_clocks_run(clock_runs) -> None:
+DRIFT_M, DRIFT_S = 800e-6, -400e-6  # DRIFT's rates
+
+
+def true_tick_s(k: np.ndarray, drift: float) -> np.ndarray:
+    """When a loop whose clock runs ``drift`` fast (no wander) runs its tick k, in true
+    seconds: its monotonic clock reads ``t (1 + drift)`` at true time t and k dt then."""
+    return k * 1e-3 / (1.0 + drift)
+
+
+def test_each_loop_ticks_by_its_own_clock_and_the_counters_drift_apart(clock_runs) -> None:
+    """The lock-step engine's loops keep time by their own clocks (docs/clocks.md): each
+    side's tick k is logged at its true time, and at any true time the master's counter
+    is ahead of the slave's by the clocks' rate difference (1200 ppm: 1.2 ticks a
+    second), whatever the stamps say."""
+    run, _ = clock_runs["sync"]
+    tm, ts = run.master.t, run.slave_raw.t
+    assert len(tm) == len(ts) == 10_000  # each loop runs the scenario's ticks
+    k = np.arange(10_000)
+    assert np.max(np.abs(tm - true_tick_s(k, DRIFT_M))) < 2e-9  # ns stamps
+    assert np.max(np.abs(ts - true_tick_s(k, DRIFT_S))) < 2e-9
+    for t in (2.0, 5.0, tm[-1]):
+        ahead = int(np.sum(tm <= t)) - int(np.sum(ts <= t))
+        assert ahead == pytest.approx(t * (DRIFT_M - DRIFT_S) / 1e-3, abs=1.0), t
+    assert int(np.sum(tm <= tm[-1])) - int(np.sum(ts <= tm[-1])) == 12
+
+
+def test_with_sync_every_delay_is_measured_within_a_tick(clock_runs) -> None:
     run, m = clock_runs["sync"]
-    perfect, _ = clock_runs["perfect"]
     for d in ("m2s", "s2m"):
         assert m["delay_meas_err"][d]["p99"] < 1e-3  # below one tick
-        assert m["delay_meas_err"][d]["n"] == 9500  # every message after the first 0.5 s
+    # every message whose release (0.5 s after its true send time) comes by the
+    # receiver's last tick is used, none held: the master's tick k is sent at
+    # k dt / (1 + 800 ppm), the slave's last tick is at 9999 dt / (1 - 400 ppm)
+    k = np.arange(10_000)
+    end_m, end_s = true_tick_s(k[-1], DRIFT_M), true_tick_s(k[-1], DRIFT_S)
+    assert m["delay_meas_err"]["m2s"]["n"] == int(np.sum(true_tick_s(k, DRIFT_M) + 0.5
+                                                         <= end_s))  # 9511
+    assert m["delay_meas_err"]["s2m"]["n"] == int(np.sum(true_tick_s(k, DRIFT_S) + 0.5
+                                                         <= end_m))  # 9488
     # the rate estimated is the relative drift (slave minus master: -1200 ppm)
     assert m["clock"]["master"]["rate_est_ppm"] == pytest.approx(-1200.0, abs=5.0)
     assert m["clock"]["slave"]["rate_est_ppm"] == pytest.approx(1200.0, abs=5.0)
-    after = run.t > 5.5  # the operator stopped at 5 s, plus one delay (the paper's 5.5 s)
-    e_sync = error_signals(run)["pred_err_md"][after]
-    e_perfect = error_signals(perfect)["pred_err_md"][after]
-    assert np.max(np.abs(e_sync - e_perfect)) <= 1e-6
     assert m["run"]["valid"]
+
+
+def test_with_sync_the_prediction_is_off_by_a_sub_tick_age_only(clock_runs) -> None:
+    """Point 6 of docs/clocks.md: with the two loops' ticks at different true instants a
+    sample's true age is not a whole number of ticks, and the proposed predictor
+    (17)(18) is exact for an integer age only: after the operator stops (5 s, plus one
+    delay) the prediction error is no longer zero to rounding, as with perfect clocks,
+    but that of a timing error below a tick while the arms moved: at most one tick's
+    change of r_md."""
+    run, _ = clock_runs["sync"]
+    perfect, _ = clock_runs["perfect"]
+    after = np.arange(len(run.t)) >= 5500  # by the master's own tick: its operator's time
+    e_perfect = error_signals(perfect)["pred_err_md"][perfect.t > 5.5]
+    assert np.max(e_perfect) < 1e-12  # the paper's "zero after 5.5 s"
+    one_tick = np.max(np.linalg.norm(np.diff(perfect.master.series["r"], axis=0), axis=1))
+    e_sync = error_signals(run)["pred_err_md"][after]
+    assert np.max(e_sync) <= one_tick  # measured: 0.51 of it at 1200 ppm
+
+
+def test_clocks_at_one_rate_keep_the_predictor_exact() -> None:
+    """Both clocks 800 ppm fast (and offset): the loops tick at the same true instants,
+    every age is a whole number of ticks, and the prediction error after the operator
+    stops is zero to rounding again, as with perfect clocks; and a clocked run is
+    deterministic (the same numbers twice)."""
+    sc = load_scenario("paper-sim", ["duration_s=6.0", "clock.master.offset_ms=250.0",
+                                     "clock.master.drift_ppm=800.0",
+                                     "clock.slave.drift_ppm=800.0"])
+    runs = []
+    for _ in range(2):
+        recs: list = []
+        run_lockstep(sc, "proposed", None,
+                     on_tick=lambda m, s, recs=recs: recs.append((m.r, s.rhat, m.rhat)))
+        runs.append(recs)
+    assert runs[0] == runs[1]
+    err = [max(abs(a - b) for a, b in zip(r, rh, strict=True)) for r, rh, _ in runs[0][5501:]]
+    assert max(err) < 1e-12
 
 
 def test_without_sync_the_error_grows_as_the_drift_predicts(clock_runs) -> None:
@@ -335,7 +401,9 @@ def test_without_sync_the_error_grows_as_the_drift_predicts(clock_runs) -> None:
 def test_a_clock_step_is_detected_safe_then_recovers(clock_runs, name: str) -> None:
     """The master's wall clock jumps by +-1 s at 6 s (0.5 s delay each way)."""
     run, m = clock_runs[name]
-    assert m["clock"]["master"]["steps_s"] == [6.0]
+    # seen at the master's first tick at or after 6 s of true time (its loop runs 80 ppm
+    # fast: tick 6001, at 6.001 s / 1.00008)
+    assert m["clock"]["master"]["steps_s"] == [pytest.approx(6.001 / 1.00008, abs=2e-9)]
     # the slave drops the master's messages stamped before the step (their clock is gone)
     # and goes to safe mode on the silence; it resumes at the first message after the step
     intervals = m["safe_mode"]["slave"]["intervals"]

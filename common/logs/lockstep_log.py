@@ -196,8 +196,10 @@ def _write_run(conn: Any, back: Any, ring: mmap.mmap, index: int, out_dir: str, 
     Before the first batch the engine sends the layout (``LAYOUT_MARK`` and a JSON list):
     stride, record offset, contact offset, scheme offset, scheme length in floats of each
     packed tick (:meth:`LockstepLogSink.add`), then the record's joint count and parameter
-    count. ``contact_keys`` is empty on the master; ``cpus``: where to run (None:
-    anywhere). Each batch is copied out of the ring and released (its counter,
+    count, and the offset of the tick's true time in ns (-1 or absent: none, the tick is at
+    ``k dt``; emulated clocks: each side's ticks fall at its own clock's times).
+    ``contact_keys`` is empty on the master; ``cpus``: where to run (None: anywhere).
+    Each batch is copied out of the ring and released (its counter,
     ``RELEASED``) before its messages are written. The arm's poses: the planar
     ``PoseLogger`` unless the run's scenario (its ``scenario_toml`` metadata) has an
     ``[arm]`` table (:mod:`common.logs.arm_log`)."""
@@ -218,6 +220,7 @@ def _write_run(conn: Any, back: Any, ring: mmap.mmap, index: int, out_dir: str, 
     scheme = SchemeLogger(log, role, tuple(scheme_keys)) if scheme_keys else None
     stride = at_rec = at_contact = at_scheme = n_scheme = 0
     n_joints, n_params = 2, 3
+    at_time = -1
     end_rec = end_contact = 0
     event_channels: dict[str, int] = {}
     released = 0
@@ -230,8 +233,10 @@ def _write_run(conn: Any, back: Any, ring: mmap.mmap, index: int, out_dir: str, 
             if not data:
                 break
             if len(data) > BATCH.size and data.startswith(LAYOUT_MARK):  # the packed ticks
+                layout = json.loads(data[len(LAYOUT_MARK):])
                 stride, at_rec, at_contact, at_scheme, n_scheme, n_joints, n_params = \
-                    json.loads(data[len(LAYOUT_MARK):])
+                    layout[:7]
+                at_time = layout[7] if len(layout) > 7 else -1
                 end_rec = at_rec + row_length(n_joints, n_params)
                 end_contact = at_contact + len(contact_keys)
                 continue
@@ -255,8 +260,12 @@ def _write_run(conn: Any, back: Any, ring: mmap.mmap, index: int, out_dir: str, 
                 rec = record_from_row(row) if planar else \
                     record_from_row_n(row, n_joints, n_params)
                 k = rec.k
-                t_ns = int(round(k * dt * 1e9))
-                t = k * dt
+                if at_time < 0:
+                    t_ns = int(round(k * dt * 1e9))
+                    t = k * dt
+                else:  # the tick's own true time (emulated clocks)
+                    t_ns = int(flat[i + at_time])
+                    t = t_ns * 1e-9
                 node_log.write(rec, t, t_ns)
                 pose_log.write(t_ns, rec.q, rec.qd, rec.tau_cmd)
                 if contact is not None:
@@ -419,7 +428,9 @@ class LockstepLogSink:
     def __init__(self, out_dir: Path, metadata: dict[str, dict[str, str]], dt: float,
                  contact_keys: tuple[str, ...] = (), batch: int = 250,
                  scheme_keys: dict[str, tuple[str, ...]] | None = None,
-                 writer_cpus: set[int] | None = None, timeout: float = 60.0) -> None:
+                 writer_cpus: set[int] | None = None, timeout: float = 60.0,
+                 true_times: bool = False) -> None:
+        self._times = 2 if true_times else 0  # each side's tick's true time, last
         self._keys = {role: tuple((scheme_keys or {}).get(role, ())) for role in ROLES}
         self._batch = batch
         self._contact_keys = contact_keys
@@ -467,17 +478,22 @@ class LockstepLogSink:
         keys, n_contact = self._keys, len(self._contact_keys)
         row = row_length(n_joints, n_params)
         base = 2 * row + n_contact  # then the master's scheme values, the slave's
-        stride = base + len(keys["master"]) + len(keys["slave"])
+        # then, with true times, the master's tick's and the slave's
+        at_time = base + len(keys["master"]) + len(keys["slave"])
+        stride = at_time + self._times
         self._layouts = {
             "master": [stride, 0, base, base, len(keys["master"]), n_joints, n_params],
             "slave": [stride, row, 2 * row, base + len(keys["master"]), len(keys["slave"]),
                       n_joints, n_params]}
+        if self._times:
+            self._layouts["master"].append(at_time)
+            self._layouts["slave"].append(at_time + 1)
         self._planar = n_joints == 2 and n_params == 3
         row_struct = ROW_STRUCT if self._planar else struct.Struct(f"={row}d")
         self._pack_row = row_struct.pack_into
         self._row_bytes = row_struct.size
         tick = struct.Struct(f"={stride}d")  # as array("d")
-        tail = stride - 2 * row  # the contact and scheme values
+        tail = stride - 2 * row  # the contact and scheme values (and the true times)
         self._pack_tail = struct.Struct(f"={tail}d").pack_into if tail else None
         self._tick_bytes = tick.size
         space = RING_BYTES - RING_DATA
@@ -502,9 +518,11 @@ class LockstepLogSink:
 
     def add(self, rec_m: TickRecord, rec_s: TickRecord,
             contact: dict[str, float] | None = None, scheme_m: list[float] | None = None,
-            scheme_s: list[float] | None = None) -> None:
+            scheme_s: list[float] | None = None, t_m_ns: int = 0, t_s_ns: int = 0) -> None:
         """Queue one tick; ``contact`` holds the slave's ``contact_keys`` values, if any,
-        ``scheme_m``/``scheme_s`` each side's ``scheme_keys`` diagnostics (empty: none).
+        ``scheme_m``/``scheme_s`` each side's ``scheme_keys`` diagnostics (empty: none),
+        ``t_m_ns``/``t_s_ns`` each side's tick's true time (a sink with ``true_times``
+        only).
 
         Each record packs as :func:`_pack_record` says (the inverse is ``record_from_row``),
         the master's, then the slave's, then the contact and scheme values. Both writers
@@ -521,8 +539,12 @@ class LockstepLogSink:
             _pack_record_n(pack, buf, off + self._row_bytes, rec_s)
         if self._pack_tail is not None:
             extra = [] if contact is None else [contact[key] for key in self._contact_keys]
-            self._pack_tail(buf, off + 2 * self._row_bytes, *extra, *(scheme_m or ()),
-                            *(scheme_s or ()))
+            if self._times:
+                self._pack_tail(buf, off + 2 * self._row_bytes, *extra, *(scheme_m or ()),
+                                *(scheme_s or ()), float(t_m_ns), float(t_s_ns))
+            else:
+                self._pack_tail(buf, off + 2 * self._row_bytes, *extra, *(scheme_m or ()),
+                                *(scheme_s or ()))
         self._off = off + self._tick_bytes
         if self._off >= self._slot_bytes:
             self._ship()

@@ -1,29 +1,38 @@
-"""Emulated clocks in the lock-step engine: stamps, synchronization, delay measurement.
+"""Emulated clocks in the lock-step engine: tick times, stamps, synchronization, delays.
 
 With a ``[clock]`` table (:mod:`common.world.clocks`) each role reads its own
 :class:`~common.world.clocks.EmulatedClock`, and :class:`ClockedPair` does, on the
-engine's true time (tick k is at ``k dt``):
+engine's true time (integer ns):
 
-* **stamps**: every message a role sends carries its wall clock at the tick
+* **tick times**: each role's 1 kHz loop keeps time by its monotonic clock (drift and
+  wander; a step of the wall clock does not move it), as the real-time runner's loop
+  does: its tick k is due at the true time ``T_r(k) = true_of_mono(mono(0) + k dt)``
+  (:meth:`ClockedPair.tick_ns`). The engine (``common.lockstep``) runs the two roles'
+  ticks in the order of these times, so the two tick counters drift apart as the
+  clocks do (48 ticks after 10 minutes at 80 ppm against the true time);
+* **stamps**: every message a role sends carries its wall clock at the tick's true time
   (:meth:`ClockedPair.stamp`);
 * **synchronization** over the direct master-slave path (``[clock.sync]`` path keys, not
   the relay's link): each role is the client of the other's server, every
   ``interval_ms`` of its own clock (every 10 ms while its estimate is untrusted), and
-  feeds its :class:`~common.control.clock_filter.SkewFilter` with the four time stamps.
-  With ``[clock.sync] enabled = false`` only the start-up burst runs (an offset once, as
-  ``--clock-sync`` did before this filter existed);
+  feeds its :class:`~common.control.clock_filter.SkewFilter` with the four time stamps
+  (the server's stamps are its wall clock at the true times the request and reply pass
+  it, outside its loop, as a real server's callback). An exchange starts at the
+  client's first tick at or after it is due, its reply is taken at the client's first
+  tick at or after it arrives. With ``[clock.sync] enabled = false`` only the start-up
+  burst runs (an offset once, as ``--clock-sync`` did before this filter existed);
 * **a step of a role's own clock**, seen by its :class:`~common.control.clock_filter.StepWatch`
-  at the next tick: its filter resets, and its next exchange (at once) tells the peer
+  at its next tick: its filter resets, and its next exchange (at once) tells the peer
   the tick of the step; the peer resets too and drops the messages sent before it (their
   stamps are of the old clock). Until re-synchronized, a role's arrivals are *held*
   (not used, counted): the link watchdog sees silence and puts the side in safe mode
   (:mod:`common.control.safety`), and it resumes when measured delays are trusted again;
 * **delay measurement** (:meth:`ClockedPair.measure`): ``t_recv - t_send + offset
-  estimate``, on the receiver's clock, against the true delay the engine knows.
+  estimate``, on the receiver's clock at its tick, against the true delay the engine
+  knows (the receiver's tick's true time minus the sender's).
 
-The loops themselves tick on the engine's common grid here (the real-time runner keeps
-its deadlines by the role's clock, :mod:`common.realtime.runner`). Everything is recorded
-for the review's ``clock.<role>`` and ``delay_meas_err`` metrics (:meth:`summary`).
+Everything is recorded for the review's ``clock.<role>`` and ``delay_meas_err`` metrics
+(:meth:`summary`).
 """
 
 from __future__ import annotations
@@ -77,36 +86,42 @@ class ClockedPair:
             r: {"rec_t": [], "offset_true_ns": [], "offset_est_ns": [], "rate_est_ppm": [],
                 "rate_true_ppm": [], "trusted": []} for r in ROLES}
 
-    # -- per tick --------------------------------------------------------------------------
+    # -- per tick of a role ----------------------------------------------------------------
 
-    def stamp(self, role: str, k: int) -> int:
-        """The send stamp of ``role``'s message of tick k (its wall clock)."""
-        return self.clocks[role].wall_ns(k * self.dt_ns)
+    def tick_ns(self, role: str, k: int) -> int:
+        """The true time (ns) at which ``role``'s loop runs its tick k: its monotonic clock
+        reads ``k dt`` then (both loops start at true time 0, where every monotonic
+        clock reads 0)."""
+        return self.clocks[role].true_of_mono(k * self.dt_ns)
 
-    def tick(self, k: int) -> None:
-        """Step detection, the exchanges due by tick k, and the records."""
-        t = k * self.dt_ns
-        for role in ROLES:
-            clock, filt = self.clocks[role], self.filters[role]
-            jump = self.watch[role].look(clock.wall_ns(t), clock.mono_ns(t))
-            if jump:
-                self.steps[role].append(t * 1e-9)
-                filt.reset()
-                # the next exchange tells the peer: it resets and drops our older messages
-                peer = PEER[role]
-                self.filters[peer].reset()
-                self.drop_below_k[peer] = k
-                self._next[role] = self._next[peer] = t
-            inflight = self._inflight[role]
-            while inflight and inflight[0][0] <= t:
-                if filt.add(*inflight.pop(0)[1]) != "ok":  # confirm (or not) at once
-                    self._next[role] = min(self._next[role], t + self.schedule.burst_ns)
-            if t >= self._next[role]:
-                self._exchange(role, t)
-            if not filt.trusted:
-                self.untrusted_ticks[role] += 1
+    def stamp(self, role: str, t_ns: int) -> int:
+        """The send stamp of ``role``'s message of the tick at true time ``t_ns`` (its
+        wall clock)."""
+        return self.clocks[role].wall_ns(t_ns)
+
+    def tick(self, role: str, k: int, t: int) -> None:
+        """``role``'s tick k at true time ``t``: its step detection, the replies arrived
+        and the exchange due by then, and one in RECORD_EVERY ticks the records."""
+        clock, filt = self.clocks[role], self.filters[role]
+        jump = self.watch[role].look(clock.wall_ns(t), clock.mono_ns(t))
+        if jump:
+            self.steps[role].append(t * 1e-9)
+            filt.reset()
+            # the next exchange tells the peer: it resets and drops our older messages
+            peer = PEER[role]
+            self.filters[peer].reset()
+            self.drop_below_k[peer] = k
+            self._next[role] = self._next[peer] = t
+        inflight = self._inflight[role]
+        while inflight and inflight[0][0] <= t:
+            if filt.add(*inflight.pop(0)[1]) != "ok":  # confirm (or not) at once
+                self._next[role] = min(self._next[role], t + self.schedule.burst_ns)
+        if t >= self._next[role]:
+            self._exchange(role, t)
+        if not filt.trusted:
+            self.untrusted_ticks[role] += 1
         if k % RECORD_EVERY == 0:
-            self._record(t)
+            self._record(role, t)
 
     def _exchange(self, role: str, t: int) -> None:
         """One exchange of ``role`` (client) with its peer's server, starting at true t."""
@@ -129,26 +144,28 @@ class ClockedPair:
         wait = self.schedule.due_in_ns(self.filters[role], done)
         self._next[role] = 1 << 62 if wait is None else t + wait
 
-    def _record(self, t: int) -> None:
-        for role in ROLES:
-            filt, rec = self.filters[role], self.rec[role]
-            if not filt.n:
-                continue  # no estimate yet
-            cc, cs = self.clocks[role], self.clocks[PEER[role]]
-            local = cc.wall_ns(t)
-            rec["rec_t"].append(t * 1e-9)
-            rec["offset_true_ns"].append(float(cs.wall_ns(t) - local))
-            rec["offset_est_ns"].append(filt.offset_at(local))
-            rec["rate_est_ppm"].append(filt.rate_ppm)
-            rec["rate_true_ppm"].append(cs.rate_ppm(t) - cc.rate_ppm(t))
-            rec["trusted"].append(float(filt.trusted))
+    def _record(self, role: str, t: int) -> None:
+        """``role``'s estimate of the peer's clock against the truth at true time t."""
+        filt, rec = self.filters[role], self.rec[role]
+        if not filt.n:
+            return  # no estimate yet
+        cc, cs = self.clocks[role], self.clocks[PEER[role]]
+        local = cc.wall_ns(t)
+        rec["rec_t"].append(t * 1e-9)
+        rec["offset_true_ns"].append(float(cs.wall_ns(t) - local))
+        rec["offset_est_ns"].append(filt.offset_at(local))
+        rec["rate_est_ppm"].append(filt.rate_ppm)
+        rec["rate_true_ppm"].append(cs.rate_ppm(t) - cc.rate_ppm(t))
+        rec["trusted"].append(float(filt.trusted))
 
     # -- the receivers ---------------------------------------------------------------------
 
-    def measure(self, role: str, k: int, stamp: int, k_sent: int) -> int | None:
-        """The delay ``role`` measures at tick k for a message stamped ``stamp`` at the
-        peer's tick ``k_sent`` (ns), or None: held (estimate untrusted, or sent before the
-        peer's clock step) or negative; recorded against the true delay."""
+    def measure(self, role: str, t_recv: int, stamp: int, t_send: int,
+                k_sent: int) -> int | None:
+        """The delay ``role`` measures at its tick at true time ``t_recv`` for a message
+        stamped ``stamp`` at the peer's tick ``k_sent`` (true time ``t_send``), in ns, or
+        None: held (estimate untrusted, or sent before the peer's clock step) or
+        negative; recorded against the true delay ``t_recv - t_send``."""
         if k_sent < self.drop_below_k[role]:
             self.dropped_pre_step[role] += 1
             return None
@@ -156,13 +173,13 @@ class ClockedPair:
         if not filt.trusted:
             self.held[role] += 1
             return None
-        local = self.clocks[role].wall_ns(k * self.dt_ns)
+        local = self.clocks[role].wall_ns(t_recv)
         measured = int(round(filt.delay_ns(local, stamp)))
         if measured < -self.dt_ns:
             self.negative[role] += 1
             return None
-        self.err_t[role].append(k * self.dt_ns * 1e-9)
-        self.err_ns[role].append(measured - (k - k_sent) * self.dt_ns)
+        self.err_t[role].append(t_recv * 1e-9)
+        self.err_ns[role].append(measured - (t_recv - t_send))
         return measured
 
     def summary(self, role: str) -> dict[str, Any]:
