@@ -400,9 +400,11 @@ def _run_clocked(scenario: Scenario, pair: ClockedPair, sides: dict[str, Any],
 
 
 def _events(sink: LockstepLogSink | None, pi: PeerInput, role: str, t_ns: int) -> None:
-    """A side's safety and playout events of its tick at true time ``t_ns``, logged."""
+    """A side's safety and playout events of its tick at true time ``t_ns``, logged at
+    that time, their ``t`` too (the time base of the run's tick logs)."""
     if pi.events:
         if sink is not None:
             for topic, msg in pi.events:
+                msg["t"] = t_ns * 1e-9
                 sink.event(role, topic, t_ns, msg)
         pi.events.clear()
