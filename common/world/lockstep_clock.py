@@ -85,25 +85,49 @@ class ClockedPair:
         self.rec: dict[str, dict[str, list[float]]] = {
             r: {"rec_t": [], "offset_true_ns": [], "offset_est_ns": [], "rate_est_ppm": [],
                 "rate_true_ppm": [], "trusted": []} for r in ROLES}
+        # per role: its last two tick times (the next one's first guess) and, from its
+        # tick, the true time and its wall clock then (stamps and arrivals of that tick)
+        self._last_ticks = {r: [0, 0] for r in ROLES}
+        self._wall_at = {r: [-1, 0] for r in ROLES}
 
     # -- per tick of a role ----------------------------------------------------------------
 
     def tick_ns(self, role: str, k: int) -> int:
         """The true time (ns) at which ``role``'s loop runs its tick k: its monotonic clock
         reads ``k dt`` then (both loops start at true time 0, where every monotonic
-        clock reads 0)."""
-        return self.clocks[role].true_of_mono(k * self.dt_ns)
+        clock reads 0). Called for k = 0, 1, 2, ... in turn: the first guess is the last
+        tick time plus the last interval, and the fixed point of
+        ``t = k dt - (mono(t) - t)`` is usually there at once (each pass gains three
+        digits: the rate error is < 1e-3)."""
+        last = self._last_ticks[role]
+        if k == 0:
+            return 0
+        mono = self.clocks[role].mono_ns
+        target = k * self.dt_ns
+        t = 2 * last[1] - last[0] if k > 1 else target
+        for _ in range(4):
+            t_next = target - (mono(t) - t)
+            if t_next == t:
+                break
+            t = t_next
+        last[0], last[1] = last[1], t
+        return t
 
     def stamp(self, role: str, t_ns: int) -> int:
         """The send stamp of ``role``'s message of the tick at true time ``t_ns`` (its
         wall clock)."""
-        return self.clocks[role].wall_ns(t_ns)
+        at = self._wall_at[role]
+        return at[1] if at[0] == t_ns else self.clocks[role].wall_ns(t_ns)
 
     def tick(self, role: str, k: int, t: int) -> None:
         """``role``'s tick k at true time ``t``: its step detection, the replies arrived
         and the exchange due by then, and one in RECORD_EVERY ticks the records."""
         clock, filt = self.clocks[role], self.filters[role]
-        jump = self.watch[role].look(clock.wall_ns(t), clock.mono_ns(t))
+        wall = clock.wall_ns(t)
+        at = self._wall_at[role]
+        at[0], at[1] = t, wall
+        # the loop's clock reads k dt at its tick k (tick_ns)
+        jump = self.watch[role].look(wall, k * self.dt_ns)
         if jump:
             self.steps[role].append(t * 1e-9)
             filt.reset()
@@ -173,7 +197,8 @@ class ClockedPair:
         if not filt.trusted:
             self.held[role] += 1
             return None
-        local = self.clocks[role].wall_ns(t_recv)
+        at = self._wall_at[role]
+        local = at[1] if at[0] == t_recv else self.clocks[role].wall_ns(t_recv)
         measured = int(round(filt.delay_ns(local, stamp)))
         if measured < -self.dt_ns:
             self.negative[role] += 1
