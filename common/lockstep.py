@@ -353,6 +353,7 @@ def _run_clocked(scenario: Scenario, pair: ClockedPair, sides: dict[str, Any],
                       links["s2m"], links["m2s"], dt, playout_on)
     slave_side = sides["slave"]
     node_m, node_s = nodes["master"], nodes["slave"]
+    in_m, in_s = inputs["master"], inputs["slave"]
     diag_m, diag_s = diag
     # each side's records not yet logged: (record, its tick's true time, diagnostics,
     # contact values)
@@ -375,7 +376,8 @@ def _run_clocked(scenario: Scenario, pair: ClockedPair, sides: dict[str, Any],
             k = sm.k
             rec = sm.finish()
             wait_m.append((rec, tm, node_m.diagnostic_values() if diag_m else None, None))
-            _events(sink, inputs["master"], "master", tm)
+            if in_m.events:
+                _events(sink, in_m, "master", tm)
             if op_events:
                 if sink is not None:
                     _log_operator_events(sink, op_events)
@@ -388,7 +390,8 @@ def _run_clocked(scenario: Scenario, pair: ClockedPair, sides: dict[str, Any],
             rec = ss.finish()
             wait_s.append((rec, ts, node_s.diagnostic_values() if diag_s else None,
                            slave_side.contact_info() if contact else None))
-            _events(sink, inputs["slave"], "slave", ts)
+            if in_s.events:
+                _events(sink, in_s, "slave", ts)
         while wait_m and wait_s:
             rec_m, t_m, d_m, _ = wait_m.popleft()
             rec_s, t_s, d_s, c_s = wait_s.popleft()
@@ -402,9 +405,8 @@ def _run_clocked(scenario: Scenario, pair: ClockedPair, sides: dict[str, Any],
 def _events(sink: LockstepLogSink | None, pi: PeerInput, role: str, t_ns: int) -> None:
     """A side's safety and playout events of its tick at true time ``t_ns``, logged at
     that time, their ``t`` too (the time base of the run's tick logs)."""
-    if pi.events:
-        if sink is not None:
-            for topic, msg in pi.events:
-                msg["t"] = t_ns * 1e-9
-                sink.event(role, topic, t_ns, msg)
-        pi.events.clear()
+    if sink is not None:
+        for topic, msg in pi.events:
+            msg["t"] = t_ns * 1e-9
+            sink.event(role, topic, t_ns, msg)
+    pi.events.clear()

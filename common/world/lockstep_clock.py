@@ -105,11 +105,12 @@ class ClockedPair:
         mono = self.clocks[role].mono_ns
         target = k * self.dt_ns
         t = 2 * last[1] - last[0] if k > 1 else target
+        t_next = target - (mono(t) - t)
         for _ in range(4):
-            t_next = target - (mono(t) - t)
             if t_next == t:
                 break
             t = t_next
+            t_next = target - (mono(t) - t)
         last[0], last[1] = last[1], t
         return t
 
