@@ -306,6 +306,11 @@ class Relay:
         self.opts = opts
         self._say = out or (lambda s: print(s, flush=True))
         self._wake = threading.Event()
+        # when the scheduler's timed wait ends (CLOCK_REALTIME ns; 0 while it is not
+        # waiting, it reads the heap again before it waits): a callback wakes it only
+        # for a copy due before then, less the spin (_on_packet)
+        self._wake_at_ns = 0
+        self._spin_ns = 0
         self._lock = threading.Lock()  # the heap, the models and the counters
         self._stop = False
         seeds = link_seeds(opts.seed)
@@ -458,8 +463,11 @@ class Relay:
         with self._lock:
             self._ingest(d, payload, arrival_ns)
             self._release_ready()
-            waiting = bool(self._heap)
-        if waiting:
+            heap = self._heap
+            # a copy due before the scheduler's wake-up (less its spin) must wake it; one
+            # due later (a constant delay's every copy: it joins the heap's tail) need not
+            wake = bool(heap) and heap[0][0] - self._spin_ns < self._wake_at_ns
+        if wake:
             self._wake.set()
 
     def _release_ready(self) -> None:
@@ -498,7 +506,7 @@ class Relay:
         set_timer_slack(1)
         if o.rt_priority:
             self._say("relay: " + try_realtime(o.rt_priority))
-        spin_ns = int(o.spin_us * 1e3)
+        spin_ns = self._spin_ns = int(o.spin_us * 1e3)
         t_end = self.t0_ns + int(o.duration_s * 1e9) if o.duration_s else None
         heap, lock, wake = self._heap, self._lock, self._wake
         freeze_gc()
@@ -514,24 +522,25 @@ class Relay:
             while not self._stop:
                 wake.clear()
                 self._write_finished()
-                with lock:
+                with lock:  # the head and the end of the wait, as one step for the callbacks
                     head = heap[0][0] if heap else None
-                now = time.time_ns()
+                    now = time.time_ns()
+                    wait_ns = int(MAX_WAIT_S * 1e9)
+                    if head is not None:
+                        wait_ns = min(wait_ns, head - now - spin_ns)
+                    if t_end is not None:
+                        wait_ns = min(wait_ns, max(0, t_end - now))
+                    # 0: not waiting (the spin below; the next round reads the heap again)
+                    self._wake_at_ns = now + wait_ns if wait_ns > 0 else 0
                 if t_end is not None and now >= t_end:
                     break
-                timeout = MAX_WAIT_S
-                if head is not None:
-                    ahead = head - now
-                    if ahead <= spin_ns:
-                        while time.time_ns() < head:  # spin to the release, lock free
-                            pass
-                        with lock:
-                            self._release_ready()
-                        continue
-                    timeout = min(timeout, (ahead - spin_ns) * 1e-9)
-                if t_end is not None:
-                    timeout = min(timeout, max(0.0, (t_end - now) * 1e-9))
-                wake.wait(timeout)
+                if head is not None and head - now <= spin_ns:
+                    while time.time_ns() < head:  # spin to the release, lock free
+                        pass
+                    with lock:
+                        self._release_ready()
+                    continue
+                wake.wait(wait_ns * 1e-9)
         finally:
             with lock:  # a packet arriving while the relay closes is not published
                 for d in self.dirs.values():
