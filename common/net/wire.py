@@ -145,8 +145,8 @@ def encode(msg: StateMsg) -> bytes:
         "sq": msg.seq,
         "k": msg.k,
         "t": msg.t_ns,
-        # list(map(float, ...)): the same floats as a comprehension, in about half the
-        # time (six vectors of n per tick: ~4 us of a 7-joint message's ~17)
+        # list(map(float, ...)): the same floats (and bytes) as a comprehension, cheaper:
+        # a 7-joint message 4.6-5.0 us against 5.5 us in a tight loop
         "r": list(map(float, msg.r)),
         "q_d": list(map(float, msg.q_d)),
         "qd_d": list(map(float, msg.qd_d)),
