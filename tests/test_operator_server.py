@@ -153,32 +153,36 @@ def test_a_taken_port_is_one_line_from_the_child() -> None:
     assert "\n" not in str(exc.value)
 
 
-def test_the_child_page_thread_runs_below_the_loops_within_its_budget() -> None:
-    """Within its budget the page's thread is under SCHED_FIFO one below the loops (it
-    never delays a tick); past the budget, under the normal scheduler."""
+def test_the_child_serves_under_the_normal_scheduler_beside_real_time_loops() -> None:
+    """Beside loops under SCHED_FIFO the child's threads, the page's included while it
+    reads frames, stay under the normal scheduler at nice CHILD_NICE: a page thread raised
+    below the loops while it read a flood cost both loops ticks."""
     import os
 
-    from common.realtime.operator_sources.server_process import BelowLoopsBudget
+    from websockets.sync.client import connect
 
-    seen: list[tuple[int, int]] = []
+    from common.realtime.operator_sources.feedback import OperatorFeedback
+    from common.realtime.operator_sources.server_process import CHILD_NICE
 
-    def work() -> None:
-        budget = BelowLoopsBudget(50, rate_hz=1000.0, burst=3.0)
-        t = 1_000_000_000
-        for _ in range(3):  # the burst: high
-            budget.charge(t)
-        seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
-        budget.charge(t)  # a fourth unit in the same instant: beyond the budget
-        seen.append((os.sched_getscheduler(0), budget.over))
-        budget.charge(t + 2_000_000)  # 2 ms later: two tokens back
-        seen.append((os.sched_getscheduler(0), budget.over))
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-    if not hasattr(os, "SCHED_FIFO"):
-        pytest.skip("no SCHED_FIFO on this platform")
-    thread = threading.Thread(target=work)
-    thread.start()
-    thread.join(5)
-    if seen and seen[0][0] != os.SCHED_FIFO:
-        pytest.skip("SCHED_FIFO not permitted for this thread")
-    assert seen == [(os.SCHED_FIFO, 49), (os.SCHED_OTHER, 1), (os.SCHED_FIFO, 1)]
+    if not hasattr(os, "sched_getscheduler"):
+        pytest.skip("no scheduling classes on this platform")
+    op = LiveOperator(LiveConfig())
+    server = OperatorServer(op, OperatorFeedback(op), web=("127.0.0.1", 0), foxglove=None,
+                            rt_priority=50)
+    try:
+        seen: dict[int, tuple[int, int]] = {}
+        with connect(f"ws://127.0.0.1:{server.web_port}/ws") as ws:
+            for i in range(10):  # frames the page's thread reads (within any budget)
+                ws.send(f'{{"target": [0.{i}, 0.5], "clutch": true}}')
+                time.sleep(0.005)
+            deadline = time.monotonic() + 10
+            while op.mailbox.take() is None and time.monotonic() < deadline:
+                time.sleep(0.01)  # the child has read them
+            for task in os.listdir(f"/proc/{server._proc.pid}/task"):
+                tid = int(task)
+                seen[tid] = (os.sched_getscheduler(tid),
+                             os.getpriority(os.PRIO_PROCESS, tid))
+    finally:
+        server.close()
+    assert len(seen) > 1  # the page's thread among them
+    assert set(seen.values()) == {(os.SCHED_OTHER, CHILD_NICE)}, seen

@@ -66,9 +66,14 @@ def _flood(url: str, seconds: float, sent: dict[str, int]) -> None:
     """Three 1 MB frames, each on a connection of its own; then junk as fast as it goes
     (10 kHz at most) for ``seconds``: NaN, out-of-range, malformed JSON, reconnecting
     whenever the server closes the connection (at once) or refuses it (after 1 ms: a
-    connection flood too)."""
+    connection flood too). The flooding thread runs at nice 19: a client floods from its
+    own machine, so its CPU is not the loops' (here both share two CPUs); what the test
+    judges is what reading the flood costs the master, not what sending it costs."""
     from websockets.exceptions import ConnectionClosed, InvalidStatus
     from websockets.sync.client import connect
+
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
 
     big = '{"target": [0.1, 0.5], "pad": "' + "x" * (1 << 20) + '"}'
     sent["big"] = 3

@@ -240,8 +240,7 @@ class PriorityBudget:
     ``over`` counts the messages handled at the loops' priority.
 
     ``priority`` and ``fallback`` change the two levels (defaults: one above the loops,
-    and the loops' own); a ``fallback`` of 0 is the normal scheduler (a thread that must
-    never delay a tick: :class:`~common.realtime.operator_sources.server_process.BelowLoopsBudget`).
+    and the loops' own); a ``fallback`` of 0 is the normal scheduler.
     """
 
     __slots__ = ("burst", "fallback", "high", "over", "priority", "rate_per_ns", "t_ns",

@@ -8,8 +8,7 @@ loop (the master missed 0.09-0.79 % of its ticks during a flood, docs/person-in-
 :class:`OperatorServer` runs both in a child process instead (``python -m
 common.realtime.operator_sources.server_process``, started by the master, on loopback
 unless told otherwise), below the loops (the normal scheduler at nice :data:`CHILD_NICE`,
-and the page's thread under SCHED_FIFO one priority below the loops within a budget,
-:class:`BelowLoopsBudget`): there every frame is origin-checked, rate-limited,
+every thread of it): there every frame is origin-checked, rate-limited,
 parsed, bounds-checked and counted exactly as before (the same classes, an
 :class:`~common.world.live_operator.InputMailbox` with the live hand's limits), and only
 the newest accepted setpoint crosses to the master, through a :class:`~.slots.Slot` in
@@ -40,7 +39,6 @@ import orjson
 from common.errors import TeleopError
 from common.realtime.operator_sources.slots import Slot, shared_memory
 from common.realtime.rate_loop import (
-    PriorityBudget,
     demote_calling_thread,
     io_priority,
     promote_calling_thread,
@@ -245,32 +243,18 @@ def _child_mailbox(limits: Any, m: int, max_input_hz: float, inputs: Slot) -> An
     return PublishingMailbox(limits, m, max_input_hz)
 
 
-class BelowLoopsBudget(PriorityBudget):
-    """The child's page-server thread: SCHED_FIFO one priority *below* the loops within a
-    budget of ``rate_hz`` units of work a second (frames, handshakes, feedback messages),
-    the normal scheduler beyond it (:class:`~common.realtime.rate_loop.PriorityBudget`'s
-    bucket, at these two levels).
-
-    Below the loops it never delays a tick; above every normal process it stays
-    responsive on a loaded machine (at nice :data:`CHILD_NICE` alone, under load average
-    14, it did not answer a WebSocket handshake within a second). A flood exhausts the
-    budget and is then read only with what the normal scheduler leaves it; ``over``
-    counts the units of work done there."""
-
-    __slots__ = ()
-
-    def __init__(self, loop_priority: int, rate_hz: float = 1000.0,
-                 burst: float = 20.0) -> None:
-        super().__init__(loop_priority, rate_hz, burst, priority=max(1, loop_priority - 1),
-                         fallback=0)
-
-
 def _lower_priority() -> None:
     """Below the loops: the normal scheduler (not a real-time class a parent may have
-    had) and nice :data:`CHILD_NICE`."""
+    had) and nice :data:`CHILD_NICE`, for every thread there is already (a library's
+    workers started at import) and, inherited, every thread started later."""
     demote_calling_thread()
-    with contextlib.suppress(OSError):
-        os.nice(CHILD_NICE)
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: this thread alone
+        tids = [0]
+    for tid in tids:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, CHILD_NICE)
 
 
 def child_main() -> int:
@@ -317,10 +301,11 @@ def child_main() -> int:
         if config["web"] is not None:
             from common.realtime.operator_sources.web import WebSource
 
-            loops = int(config.get("rt_priority", 0))
+            # under the normal scheduler at nice CHILD_NICE, never SCHED_FIFO, even within
+            # a budget: a page thread raised below the loops while it read a flood cost
+            # both loops ticks (docs/person-in-the-loop.md, "A flood, measured")
             web = WebSource(operator, SlotFeedback(), port=config["web"]["port"],
-                            host=config["web"]["host"],
-                            charge=BelowLoopsBudget(loops).charge if loops > 1 else None)
+                            host=config["web"]["host"])
             servers.append(web)
             ports["web"] = web.port
         if config["foxglove"] is not None:
