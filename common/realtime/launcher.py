@@ -203,6 +203,9 @@ def _stop(child: Child, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
         if t_signal is None:
             t_signal = time.monotonic()
         try:
+            if s == signal.SIGKILL and hasattr(signal, "SIGUSR1"):
+                p.send_signal(signal.SIGUSR1)  # its threads' stacks to its stderr first:
+                time.sleep(0.5)  # where a program that outlived its stop was waiting
             p.send_signal(s)
         except ProcessLookupError:
             break
