@@ -378,9 +378,17 @@ class Relay:
         return "; ".join(parts)
 
     def stop(self, *_: object) -> None:
-        """Ask :meth:`run` to return (safe from signal handlers and other threads)."""
+        """Ask :meth:`run` to return (safe from signal handlers and other threads).
+
+        From another thread it also wakes the scheduler. As a signal handler (which runs in
+        the main thread) it only sets the flag: the signal may have interrupted the
+        scheduler's own wait on the wake-up event, inside that event's lock, and setting
+        the event there waited for that lock for ever (CI caught a relay so, its stacks
+        printed before it was killed). The scheduler waits at most :data:`MAX_WAIT_S`, so
+        it sees the flag within 50 ms either way."""
         self._stop = True
-        self._wake.set()
+        if threading.current_thread() is not threading.main_thread():
+            self._wake.set()
 
     def close(self) -> None:
         """Write the stats message and close the MCAP, then undeclare and close the session

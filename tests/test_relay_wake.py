@@ -75,3 +75,30 @@ def test_a_copy_due_now_is_published_by_the_callback_without_an_event() -> None:
     relay = _relay(0.0)
     woke, _ = _arrive(relay, 10_000_000)
     assert relay.dirs["m2s"].publisher.sent == [b"payload"] and not relay._heap and not woke
+
+
+def test_a_stop_signal_inside_the_schedulers_wait_does_not_deadlock() -> None:
+    """SIGINT handled while the main thread is inside the wake-up event's wait (holding that
+    event's lock, as ``Event.wait`` does): the handler, ``Relay.stop``, returns at once and
+    the relay is stopping. (Setting the event there waited for its lock for ever: CI caught
+    a relay so, and the launcher had to kill it.) Run in a child process, so the old
+    behaviour fails by a timeout instead of hanging the suite."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "from netem.models import LinkConfig\n"
+        "from netem.relay import Relay, RelayOptions\n"
+        "link = LinkConfig.from_dict({'delay_ms': 10.0})\n"
+        "relay = Relay(RelayOptions(links={'m2s': link, 's2m': link}, listen=None),"
+        " out=lambda _s: None)\n"
+        "with relay._wake._cond:  # inside Event.wait, as the signal finds the scheduler\n"
+        "    relay.stop()  # the handler\n"
+        "print('stopping' if relay._stop else 'not stopping')\n")
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=30, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == "stopping"
