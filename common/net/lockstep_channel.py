@@ -66,24 +66,17 @@ class LockstepChannel:
         return out
 
 
-class TrueTimeChannel:
+class TrueTimeChannel(LockstepChannel):
     """A direction of the lock-step link on true time in integer ns (module doc): the
-    relay's view, which keeps the true time whatever the hosts' clocks read."""
+    relay's view, which keeps the true time whatever the hosts' clocks read. It is a
+    :class:`LockstepChannel` whose times are ns instead of ticks: the same queues and
+    :meth:`deliver`, its own :meth:`send`."""
 
     def __init__(self, link: LinkModel, dt: float) -> None:
-        self.link = link
-        self.dt = dt
-        self._heap: list[tuple[int, int, Any]] = []
-        self._order = itertools.count()
-        self.sent = 0
-        self.delivered = 0
-        self.lost = 0
+        super().__init__(link, dt)
         fixed = link.fixed_delay_s
-        # a constant delay keeps send order: a FIFO of (release, msg) replaces the heap
         self._fixed_ns = int(round(fixed * 1e9)) if fixed is not None else None
-        self._fixed_ticks = int(round(fixed / dt)) if fixed is not None else -1
-        self._fifo: deque[tuple[int, Any]] = deque()
-        self.delays_ticks: list[int] = []  # the first copy's delay by send tick (-1: lost)
+        self._fixed_delay_ticks = self._fixed_ticks if self._fixed_ticks is not None else -1
 
     def send(self, t_ns: int, msg: Any) -> None:
         """Hand ``msg`` to the link at true time ``t_ns``."""
@@ -91,7 +84,7 @@ class TrueTimeChannel:
         fixed_ns = self._fixed_ns
         if fixed_ns is not None:
             self._fifo.append((t_ns + fixed_ns, msg))
-            self.delays_ticks.append(self._fixed_ticks)
+            self.delays_ticks.append(self._fixed_delay_ticks)
             return
         delays = self.link.decide(t_ns * 1e-9)
         if not delays:
@@ -101,15 +94,3 @@ class TrueTimeChannel:
             self.delays_ticks.append(int(round(delays[0] / self.dt)))
         for d in delays:
             heapq.heappush(self._heap, (t_ns + int(round(d * 1e9)), next(self._order), msg))
-
-    def deliver(self, t_ns: int) -> list[Any]:
-        """Every message released at or before true time ``t_ns``, in release order."""
-        out = []
-        fifo = self._fifo
-        while fifo and fifo[0][0] <= t_ns:
-            out.append(fifo.popleft()[1])
-        heap = self._heap
-        while heap and heap[0][0] <= t_ns:
-            out.append(heapq.heappop(heap)[2])
-        self.delivered += len(out)
-        return out
