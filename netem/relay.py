@@ -546,11 +546,7 @@ class Relay:
             while not self._stop:
                 wake.clear()
                 self._write_finished()
-                # never an unbounded wait for the lock: a stop must be seen even while a
-                # callback holds it
-                if not lock.acquire(timeout=MAX_WAIT_S):
-                    continue
-                try:  # the head and the end of the wait, as one step for the callbacks
+                with lock:  # the head and the end of the wait, as one step for the callbacks
                     head = heap[0][0] if heap else None
                     now = time.time_ns()
                     wait_ns = int(MAX_WAIT_S * 1e9)
@@ -560,31 +556,19 @@ class Relay:
                         wait_ns = min(wait_ns, max(0, t_end - now))
                     # 0: not waiting (the spin below; the next round reads the heap again)
                     self._wake_at_ns = now + wait_ns if wait_ns > 0 else 0
-                finally:
-                    lock.release()
                 if t_end is not None and now >= t_end:
                     break
                 if head is not None and head - now <= spin_ns:
                     while time.time_ns() < head:  # spin to the release, lock free
                         pass
-                    if lock.acquire(timeout=MAX_WAIT_S):
-                        try:
-                            self._release_ready()
-                        finally:
-                            lock.release()
+                    with lock:
+                        self._release_ready()
                     continue
                 wake.wait(wait_ns * 1e-9)
         finally:
-            # a packet arriving while the relay closes is not published; a callback that
-            # holds the lock for a second (stuck in Zenoh) does not keep the relay running
-            held = lock.acquire(timeout=1.0)
-            for d in self.dirs.values():
-                d.inbox.on_packet = d.inbox._queue
-            if held:
-                lock.release()
-            else:
-                self._say("relay: warning: a callback held the relay's lock for 1 s at the "
-                          "stop; closing without it")
+            with lock:  # a packet arriving while the relay closes is not published
+                for d in self.dirs.values():
+                    d.inbox.on_packet = d.inbox._queue
             self.wall_s = time.monotonic() - t_start
             sys.setswitchinterval(old_switch)
             self.close()
