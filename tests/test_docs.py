@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shlex
 import subprocess
@@ -263,8 +264,13 @@ def test_every_shown_command_is_run_here_or_marked_with_where_it_runs(tmp_path: 
     assert all(c.startswith("teleop ") for c in local), local
     runs = [c for c in local if "logs/<run>" not in c]
     later = [c for c in local if "logs/<run>" in c]
+    # the commands run in a scratch folder: the tree on the path by its absolute name (a
+    # relative PYTHONPATH would name nothing from there)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(ROOT)] + [str(Path(p).resolve()) for p in
+                       os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
     procs = {c: subprocess.Popen([sys.executable, "-m", "common.cli", *shlex.split(c)[1:]],
-                                 cwd=tmp_path, stdout=subprocess.PIPE,
+                                 cwd=tmp_path, stdout=subprocess.PIPE, env=env,
                                  stderr=subprocess.PIPE, text=True) for c in runs}
     outputs = {}
     for command, proc in procs.items():
@@ -279,7 +285,7 @@ def test_every_shown_command_is_run_here_or_marked_with_where_it_runs(tmp_path: 
     for command in later:
         argv = shlex.split(command.replace("logs/<run>", str(made[0])))
         res = subprocess.run([sys.executable, "-m", "common.cli", *argv[1:]], cwd=tmp_path,
-                             capture_output=True, text=True, timeout=300)
+                             capture_output=True, text=True, timeout=300, env=env)
         assert res.returncode == 0, (command, res.stderr[-2000:])
         assert BANNER not in res.stdout + res.stderr
     assert (made[0] / "fig7_panels.png").stat().st_size > 0

@@ -257,8 +257,15 @@ def test_browser_page_drives_the_master_and_the_slave_follows(tmp_path: Path) ->
     # (the flood's reconnects within its seconds depend on this process keeping up: judged
     # on an undisturbed run, as the loops are)
     assert sent["connections"] > 1 and sent["refused"] > 0, sent
+    # what the flood costs the master is what it missed during the flood beyond what the
+    # machine cost the loops anyway (the control, at most the target itself): a loaded
+    # machine takes a tick or three of 2000 from either loop at random (during the flood,
+    # master 0.15 % and slave 0.05 % in one run under two CPU hogs, 0 and 0.15 % in the
+    # next), and a test of the master's count alone against 0.1 % judged the machine
     during_frac, _rest, n = flood_missed["master"]
-    assert n > 0.5 * FLOOD_S * 1000 and during_frac <= RT_TARGET, flood_missed
+    control = max(rest, slave_during)
+    assert n > 0.5 * FLOOD_S * 1000, flood_missed
+    assert during_frac - control <= RT_TARGET, (flood_missed, control)
 
 
 @pytest.mark.skipif(not foxglove_available(), reason="the live extra (foxglove-sdk)")

@@ -441,6 +441,33 @@ def test_up_with_emulated_clocks_measures_the_delay_right(tmp_path: Path) -> Non
         assert err["p99"] < 2e-3, (d, err)
     for role in ("master", "slave"):
         assert m["clock"][role]["offset_err_max_s"] < 2e-3, m["clock"][role]
+    # each loop's ticks fell where its clock message says (the review pairs the sides
+    # by it): tick k at tick0 + k period of true time, the period its clock's rate
+    # (80 ppm fast: 1 ms / 1.00008), against the host's stamp of each tick (the state's
+    # log time: the tick's start, its lateness later)
+    for role, ppm in (("master", 80.0), ("slave", -40.0)):
+        msgs = read_mcap(out / f"{role}.mcap", {f"/{role}/state": {"k": "i"}},
+                         skip=set()).tables[f"/{role}/state"]
+        clock = next(msg for topic, msg in _clock_messages(out, role))
+        assert clock["tick_period_true_ns"] == round(1e6 / (1 + ppm * 1e-6)), clock
+        late = msgs["log_time"] - (clock["tick0_true_ns"]
+                                   + msgs["k"] * clock["tick_period_true_ns"])
+        assert 0 <= np.median(late) < 1e6, (role, np.median(late))  # lateness, not ms off
+        # the rate: the log times' slope against k, from the first and last 500 ticks'
+        # medians (robust to catch-up ticks), within 25 ppm of the clock's
+        k_lo, k_hi = np.median(msgs["k"][:500]), np.median(msgs["k"][-500:])
+        lt_lo = np.median(msgs["log_time"][:500] - msgs["k"][:500] * 1_000_000)
+        lt_hi = np.median(msgs["log_time"][-500:] - msgs["k"][-500:] * 1_000_000)
+        slope_ppm = (lt_hi - lt_lo) / ((k_hi - k_lo) * 1e6) * 1e6
+        assert abs(slope_ppm + ppm) < 25, (role, slope_ppm)
+
+
+def _clock_messages(out: Path, role: str) -> list[tuple[str, dict]]:
+    from mcap.reader import make_reader
+
+    with (out / f"{role}.mcap").open("rb") as f:
+        return [(c.topic, json.loads(msg.data)) for _s, c, msg in
+                make_reader(f).iter_messages(topics=[f"/{role}/clock"])]
 
 
 @pytest.mark.net

@@ -232,3 +232,44 @@ def test_no_operator_topics() -> None:
     assert operator.operator_metrics(op_run(), (0.0, 1.0)) == {}
     assert operator.INPUT_TOPIC == "/operator/input"
     assert operator.STATUS_TOPIC == "/operator/status"
+
+
+def _rt_clock(t0_ns: int, period_ns: int) -> list[tuple[int, dict]]:
+    return [(0, {"t": 0.0, "mode": "realtime-emulated", "tick0_true_ns": t0_ns,
+                 "tick_period_true_ns": period_ns})]
+
+
+def test_real_time_sides_on_emulated_clocks_pair_by_true_time() -> None:
+    """Master 80 ppm fast, slave 40 ppm slow, the slave's loop started 3 ms (true)
+    after the master's, both for 20 s. Each side's q is a function of the true time
+    (sin 2 pi 0.5 tau), so the slave's q paired with the master's tick i must be
+    sin(2 pi 0.5 tau_m(i)), tau_m(i) = i P_m: that is what pairing by true time gives (to
+    the linear interpolation's error, (2 pi 0.5)^2 / 8 * (1 ms)^2 = 1.2e-6), while
+    pairing tick i with tick i is off by 120 ppm x 20 s + 3 ms = 5.4 ms of motion
+    (up to 2 pi 0.5 x 5.4e-3 = 0.017)."""
+    from common.review.run_data import align_slave, pairing_times
+
+    k = np.arange(20_000)
+    p_m = round(1e6 / (1 + 80e-6))
+    p_s = round(1e6 / (1 - 40e-6))
+    tau_m = k * p_m * 1e-9
+    tau_s = 3e-3 + k * p_s * 1e-9
+    w = 2 * math.pi * 0.5
+    m = side(k * 1e-3, q=np.column_stack([np.sin(w * tau_m)] * 2),
+             extra_topics={"/master/clock": _rt_clock(1_000_000_000, p_m)})
+    s = side(k * 1e-3, q=np.column_stack([np.sin(w * tau_s)] * 2),
+             extra_topics={"/slave/clock": _rt_clock(1_003_000_000, p_s)})
+    m_t, s_t = pairing_times(m, s)
+    assert m_t[-1] == pytest.approx(tau_m[-1], abs=1e-12)
+    assert s_t[0] == pytest.approx(3e-3, abs=1e-12)
+    paired = align_slave(m, s)["q"][:, 0]
+    inside = tau_m >= tau_s[0]  # before the slave's first tick: its first value held
+    assert np.max(np.abs(paired[inside] - np.sin(w * tau_m[inside]))) < 2e-6
+    naive = np.max(np.abs(s["q"][:, 0] - np.sin(w * tau_m)))
+    assert naive > 0.01  # what pairing by tick count would have reviewed
+    # the lock-step engine and the host's clock: tick k with tick k, the arrays as they are
+    for over in ({"mode": "lockstep-emulated"}, {"mode": "realtime"},
+                 {"tick_period_true_ns": 0}, {"tick0_true_ns": "soon"}):
+        msg = {**_rt_clock(1_003_000_000, p_s)[0][1], **over}
+        s2 = side(k * 1e-3, q=s["q"], extra_topics={"/slave/clock": [(0, msg)]})
+        assert align_slave(m, s2)["q"] is s2["q"], over

@@ -123,3 +123,32 @@ def test_every_command_that_loads_a_scenario_declares_scenario_and_set_alike() -
         assert args.scenario == "paper-sim", name
         assert opts["--scenario"].help.startswith("bundled scenario name or TOML file"), name
     assert set(found) >= {"sim", "bounds", "sweep", "up", "relay", "master", "slave"}
+
+
+def test_a_zero_bound_above_says_why_only_where_the_delay_varied(
+        proposed_metrics: dict, tmp_path: Path) -> None:
+    """Lemma 2's (21) bounds the slave's prediction error by 0 in free space for a
+    constant delay of whole ticks. On the wire the delay varies, and the line reads ABOVE
+    for a correct run: the summary then says why, with the run's own spread; at the
+    lock-step channel's constant delay an error above 0 is a fault and gets no excuse."""
+    bounds = paper_bounds(load_scenario("paper-sim"))
+    assert bounds["pred_err_sd"] == 0.0
+    above = dict(proposed_metrics, pred_err_sd_max=2e-4)
+
+    def note(metrics: dict) -> list[str]:
+        lines = format_summary(metrics, tmp_path, ["master.mcap"], bounds).splitlines()
+        at = next(i for i, ln in enumerate(lines) if ln.split()[:1] == ["pred_err_sd_max"])
+        assert lines[at].split()[-1] == "ABOVE"
+        return [ln for ln in lines[at + 1:at + 2] if ln.startswith("    (")]
+
+    assert note(above) == []  # lock-step, 0.5 s each way exactly
+    wire = dict(above, delay_m2s={"n": 100, "p50": 0.5005, "p99": 0.5017, "max": 0.5157},
+                delay_s2m={"n": 100, "p50": 0.5005, "p99": 0.5018, "max": 0.5006})
+    (line,) = note(wire)
+    assert "rose up to 15.2 ms above its median" in line and "clocks" not in line
+    clocked = dict(above, delay_meas_err={"m2s": {"p99": 3e-5}})
+    (line,) = note(clocked)
+    assert "clocks drift" in line and "rose" not in line
+    # a spread within half a tick is not a varied delay
+    tight = dict(above, delay_m2s={"n": 100, "p50": 0.5, "p99": 0.5, "max": 0.5004})
+    assert note(tight) == []

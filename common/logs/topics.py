@@ -161,6 +161,11 @@ CLOCK_SCHEMA = {
                              "measured message"},
                    "err_ns": {**_NUMBERS, "description": "its measured minus true one-way "
                               "delay (ns)"},
+                   "tick0_true_ns": {"type": "integer", "description": "real time: the "
+                                     "true time of the loop's tick 0 (ns)"},
+                   "tick_period_true_ns": {"type": "integer", "description": "real time: "
+                                           "the true length of its tick (ns; its clock's "
+                                           "rate)"},
                    "rec_t": _NUMBERS, "offset_true_ns": _NUMBERS,
                    "offset_est_ns": _NUMBERS, "rate_est_ppm": _NUMBERS,
                    "rate_true_ppm": _NUMBERS, "trusted": _NUMBERS,

@@ -96,6 +96,10 @@ class ClockService:
         self.untrusted_ticks = 0  # ticks whose arrivals were held (no trusted estimate)
         self.negative_delay = 0  # arrivals the receive filter refused as from the future
         self.steps_s: list[float] = []
+        # the loop's tick k falls at true time tick0_true_ns + k tick_period_true_ns
+        # (start_at, loop_period_ns): in the summary, for the review to pair the sides
+        self.tick0_true_ns = 0
+        self.tick_period_true_ns = 0
         self.snapshot: tuple[float, float, int, bool] = (0.0, 0.0, 0, False)
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -136,6 +140,7 @@ class ClockService:
         """The run starts at the true time ``t0_true_ns``: the recorded series count from
         it, and so does a scenario's clock step (``step_at_s``) on both clocks."""
         self.zero_ns = int(t0_true_ns)
+        self.tick0_true_ns = int(t0_true_ns)
         for clock in (self.own, self.peer):
             if clock is not None:
                 clock.start_at(t0_true_ns)
@@ -144,7 +149,9 @@ class ClockService:
         """The true length of one period of this side's loop: its clock's rate (drift;
         the wander is not followed by the loop)."""
         own = self.own
-        return period_ns if own is None else int(round(period_ns / (1.0 + own.drift)))
+        self.tick_period_true_ns = period_ns if own is None else \
+            int(round(period_ns / (1.0 + own.drift)))
+        return self.tick_period_true_ns
 
     def look_for_step(self, true_ns: int, k: int) -> int:
         """Called by the loop every tick: a step of our own wall clock (ns, 0: none)."""
@@ -377,4 +384,6 @@ class ClockService:
                 "dropped_pre_step": self.dropped_pre_step,
                 "negative_delay": self.negative_delay, "untrusted_ticks": self.untrusted_ticks,
                 "err_t": self.err_t, "err_ns": self.err_ns,
+                "tick0_true_ns": self.tick0_true_ns,
+                "tick_period_true_ns": self.tick_period_true_ns,
                 **self.rec, **self.ex}

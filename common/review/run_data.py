@@ -230,12 +230,49 @@ def load_run(path: Path, cache: bool = True) -> RunData:
     m, s = sides["master"], sides["slave"]
     if not (m.complete and s.complete) and len(m.t) and len(s.t):
         m = _overlap(m, s, notes)
-    aligned = {}
-    same = len(m.t) == len(s.t) and np.array_equal(m.t, s.t)
-    for key, arr in s.series.items():
-        if same:
-            aligned[key] = arr
-        else:
-            aligned[key] = np.column_stack([np.interp(m.t, s.t, arr[:, j])
-                                            for j in range(arr.shape[1])])
-    return RunData(path, m, s, aligned, notes)
+    return RunData(path, m, s, align_slave(m, s), notes)
+
+
+def align_slave(m: SideData, s: SideData) -> dict[str, np.ndarray]:
+    """The slave's series at the master's ticks (:func:`pairing_times`): the same
+    arrays when the two sides' ticks fall at the same times, linear interpolation
+    otherwise."""
+    m_t, s_t = pairing_times(m, s)
+    if len(m_t) == len(s_t) and np.array_equal(m_t, s_t):
+        return dict(s.series)
+    return {key: np.column_stack([np.interp(m_t, s_t, arr[:, j])
+                                  for j in range(arr.shape[1])])
+            for key, arr in s.series.items()}
+
+
+def tick_times(side: SideData, role: str) -> tuple[int, int] | None:
+    """``(tick0_true_ns, tick_period_true_ns)`` of a real-time loop that kept time by an
+    emulated clock (its end-of-run ``/<role>/clock`` message), or None."""
+    msgs = side.extra_topics.get(f"/{role}/clock", [])
+    if not msgs:
+        return None
+    msg = msgs[-1][1]
+    t0, period = msg.get("tick0_true_ns"), msg.get("tick_period_true_ns")
+    if msg.get("mode") != "realtime-emulated" or not isinstance(t0, int) \
+            or not isinstance(period, int) or period <= 0:
+        return None
+    return t0, period
+
+
+def pairing_times(m: SideData, s: SideData) -> tuple[np.ndarray, np.ndarray]:
+    """The times at which the slave's ticks are placed against the master's.
+
+    Each side's ``t`` is its tick's ``k dt`` on its own clock. In lock-step with emulated
+    clocks ``t`` is already the tick's true time; with the host's clock for both loops
+    it is the true time too. In real time with emulated clocks each loop keeps time by
+    its own clock, which drifts: tick k of the master and tick k of the slave run at
+    different true times (80 ppm apart: 48 ms after 10 minutes). Each side's clock
+    message then gives its loop's true start and tick length, and the ticks pair by true
+    time, as seconds from the master's tick 0."""
+    tm, ts = tick_times(m, "master"), tick_times(s, "slave")
+    if tm is None or ts is None or not len(m.t):
+        return m.t, s.t
+    dt = float(np.median(np.diff(m.t))) if len(m.t) > 1 else 1e-3
+    k_m = np.rint(m.t / dt)
+    k_s = np.rint(s.t / dt)
+    return (k_m * tm[1] * 1e-9, (ts[0] - tm[0] + k_s * ts[1]) * 1e-9)

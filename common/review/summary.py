@@ -81,6 +81,8 @@ def _bound_lines(metrics: dict[str, Any], bounds: dict[str, Any] | None) -> list
             verdict = "within" if value <= bound + ROUNDING else "ABOVE"
             lines.append(f"  {key:<18} {_num(value):>10}  bound {_num(bound):<8} "
                          f"{lemma:<18} {verdict}")
+            if verdict == "ABOVE" and bound == 0.0:
+                lines += _zero_bound_note(metrics)
         return lines
     lines.append("sync errors (whole run):")
     for key in ("pos_sync_err_max", "vel_sync_err_max"):
@@ -90,6 +92,30 @@ def _bound_lines(metrics: dict[str, Any], bounds: dict[str, Any] | None) -> list
         if key in metrics:
             lines.append(f"  {key:<18} {_num(metrics[key]):>10} J  (>= 0: passive)")
     return lines
+
+
+#: A one-way delay whose maximum exceeds its median by more than this [s] varied.
+DELAY_VARIED_S = 0.5e-3
+
+
+def _zero_bound_note(metrics: dict[str, Any]) -> list[str]:
+    """Why a bound of 0 (Lemma 2's (21) without an environment force) can read ABOVE
+    on a run that is right: the lemma's delay is constant and known in whole ticks, and
+    a delay that varies, or clocks that drift (ages that are not whole ticks), leave the
+    slave's prediction off by that variation. Nothing is said where neither holds (a
+    lock-step run at a constant delay): there a value above 0 is a fault."""
+    spread = max((float(x["max"]) - float(x["p50"]) for d in ("m2s", "s2m")
+                  if isinstance(x := metrics.get(f"delay_{d}"), dict) and x.get("n")),
+                 default=0.0)
+    why = []
+    if spread > DELAY_VARIED_S:
+        why.append(f"this run's delay rose up to {spread * 1e3:.3g} ms above its median")
+    if metrics.get("delay_meas_err"):
+        why.append("its clocks drift (ages not whole ticks)")
+    if not why:
+        return []
+    return ["    (a bound of 0 holds for a constant delay of whole ticks; " + " and ".join(why)
+            + ": expected, docs/getting-started.md)"]
 
 
 def _delay_line(metrics: dict[str, Any]) -> list[str]:
