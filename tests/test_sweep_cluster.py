@@ -9,6 +9,7 @@ Student t quantile from a printed table).
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import math
@@ -125,13 +126,28 @@ def test_resume_after_ctrl_c_runs_only_the_missing_points(reference: tuple[Path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ledger = out / "sweep.points.jsonl"
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if ledger.exists() and ledger.read_bytes().count(b"\n") >= 3:
-            break
-        time.sleep(0.02)
+    # the runs take ~0.3 s each: this loop must look every 20 ms or so, and it measures
+    # how long it was kept from looking (a loaded machine, the collector of this large
+    # process: the GC is off while it polls)
+    worst_gap = 0.0
+    gc.disable()
+    try:
+        last = time.monotonic()
+        while time.monotonic() < deadline and proc.poll() is None:
+            if ledger.exists() and ledger.read_bytes().count(b"\n") >= 3:
+                break
+            time.sleep(0.02)
+            now = time.monotonic()
+            worst_gap, last = max(worst_gap, now - last), now
+    finally:
+        gc.enable()
     proc.send_signal(signal.SIGINT)  # Ctrl-C
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err[-2000:]
+    if proc.returncode == 0 and len(_ledger_lines(out)) == N_RUNS and worst_gap > 0.25:
+        pytest.skip(f"the sweep ended before this test could interrupt it: the test's "
+                    f"polling was held up for {worst_gap:.2f} s at a time (load average "
+                    f"{os.getloadavg()[0]:.1f}) while each run takes about 0.3 s")
+    assert proc.returncode == 130, (worst_gap, err[-2000:])
     assert "interrupted" in err and "Traceback" not in err
     # a consistent folder: the plan, whole ledger lines, no result files yet
     lines = _ledger_lines(out)
