@@ -149,6 +149,10 @@ def test_a_zero_bound_above_says_why_only_where_the_delay_varied(
     clocked = dict(above, delay_meas_err={"m2s": {"p99": 3e-5}})
     (line,) = note(clocked)
     assert "clocks drift" in line and "rose" not in line
+    # a contact: the bound's premise tau_env = 0 failed, whatever the delay did
+    touched = dict(wire, contact={"tau_env_max": 2.3})
+    assert note(touched) == []
+    assert note(dict(wire, contact={"tau_env_max": 0.0}))  # a wall never reached
     # a spread within half a tick is not a varied delay
     tight = dict(above, delay_m2s={"n": 100, "p50": 0.5, "p99": 0.5, "max": 0.5004})
     assert note(tight) == []

@@ -103,7 +103,10 @@ def _zero_bound_note(metrics: dict[str, Any]) -> list[str]:
     on a run that is right: the lemma's delay is constant and known in whole ticks, and
     a delay that varies, or clocks that drift (ages that are not whole ticks), leave the
     slave's prediction off by that variation. Nothing is said where neither holds (a
-    lock-step run at a constant delay): there a value above 0 is a fault."""
+    lock-step run at a constant delay: there a value above 0 is a fault), nor where the
+    environment acted (a contact: then the bound's premise tau_env = 0 is what failed)."""
+    if float((metrics.get("contact") or {}).get("tau_env_max") or 0.0) > 0.0:
+        return []
     spread = max((float(x["max"]) - float(x["p50"]) for d in ("m2s", "s2m")
                   if isinstance(x := metrics.get(f"delay_{d}"), dict) and x.get("n")),
                  default=0.0)
