@@ -9,7 +9,6 @@ Student t quantile from a printed table).
 
 from __future__ import annotations
 
-import gc
 import hashlib
 import json
 import math
@@ -122,32 +121,22 @@ def test_dask_local_cluster_gives_the_same_metrics_bit_for_bit(
 def test_resume_after_ctrl_c_runs_only_the_missing_points(reference: tuple[Path, str],
                                                           tmp_path: Path) -> None:
     out = tmp_path / "resumed"
+    # started as a terminal starts a command, Ctrl-C not ignored: a suite started in the
+    # background by a script inherits SIGINT ignored, as the shell arranges for `cmd &`,
+    # and Python then never turns it into KeyboardInterrupt (three runs of the suite
+    # under CPU hogs, started so, failed here with the sweep finishing all its points)
     proc = subprocess.Popen([*CLI, *BASE, "--jobs", "1", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_ctrl_c_as_in_a_terminal)
     ledger = out / "sweep.points.jsonl"
     deadline = time.monotonic() + 120
-    # the runs take ~0.3 s each: this loop must look every 20 ms or so, and it measures
-    # how long it was kept from looking (a loaded machine, the collector of this large
-    # process: the GC is off while it polls)
-    worst_gap = 0.0
-    gc.disable()
-    try:
-        last = time.monotonic()
-        while time.monotonic() < deadline and proc.poll() is None:
-            if ledger.exists() and ledger.read_bytes().count(b"\n") >= 3:
-                break
-            time.sleep(0.02)
-            now = time.monotonic()
-            worst_gap, last = max(worst_gap, now - last), now
-    finally:
-        gc.enable()
+    while time.monotonic() < deadline and proc.poll() is None:
+        if ledger.exists() and ledger.read_bytes().count(b"\n") >= 3:
+            break
+        time.sleep(0.02)
     proc.send_signal(signal.SIGINT)  # Ctrl-C
     _, err = proc.communicate(timeout=60)
-    if proc.returncode == 0 and len(_ledger_lines(out)) == N_RUNS and worst_gap > 0.25:
-        pytest.skip(f"the sweep ended before this test could interrupt it: the test's "
-                    f"polling was held up for {worst_gap:.2f} s at a time (load average "
-                    f"{os.getloadavg()[0]:.1f}) while each run takes about 0.3 s")
-    assert proc.returncode == 130, (worst_gap, err[-2000:])
+    assert proc.returncode == 130, err[-2000:]
     assert "interrupted" in err and "Traceback" not in err
     # a consistent folder: the plan, whole ledger lines, no result files yet
     lines = _ledger_lines(out)
@@ -165,6 +154,11 @@ def test_resume_after_ctrl_c_runs_only_the_missing_points(reference: tuple[Path,
     for name in ("sweep.json", "sweep.csv", "sweep_summary.json", "sweep_summary.csv"):
         assert (out / name).read_bytes() == (reference[0] / name).read_bytes(), name
     assert r.stdout == reference[1].replace(str(reference[0]), str(out))
+
+
+def _ctrl_c_as_in_a_terminal() -> None:
+    """In the child, before it runs: SIGINT's default action (see the resume test)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _error_lines(stderr: str) -> list[str]:
