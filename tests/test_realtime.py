@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -203,6 +204,20 @@ def test_up_paper_short_with_malformed_injection(tmp_path: Path) -> None:
     assert none_err > 5 * late["pred_err_md_max"], (none_err, late["pred_err_md_max"])
 
 
+#: the master's SCHED_FIFO priority in the three-terminal test
+RT_PRIORITY = 20
+
+
+def _thread_policies(pid: int) -> dict[int, tuple[int, int]]:
+    """Every thread of process ``pid``: its scheduling policy and priority."""
+    out = {}
+    for name in os.listdir(f"/proc/{pid}/task"):
+        tid = int(name)
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+    return out
+
+
 @pytest.mark.net
 @pytest.mark.slow
 def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
@@ -225,7 +240,8 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
         procs.append(slave)
         time.sleep(1.0)
         master = subprocess.Popen([sys.executable, "-m", "master_app", *common,
-                                   "--duration", "5"], env=env, stdout=subprocess.PIPE,
+                                   "--duration", "5", "--rt-priority", str(RT_PRIORITY)],
+                                  env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
         procs.append(master)
         # wait for the master's log to show ticks, then stop it ~1.5 s into the run
@@ -234,6 +250,7 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
         while time.monotonic() < deadline and not f.exists():
             time.sleep(0.1)
         time.sleep(3.0)  # start margin (1 s + delay) plus ~1.5 s of running
+        policies = _thread_policies(master.pid)
         master.send_signal(signal.SIGTERM)
         m_out, m_err = master.communicate(timeout=60)
         s_out, s_err = slave.communicate(timeout=60)
@@ -244,6 +261,15 @@ def test_negotiated_start_and_sigterm(tmp_path: Path) -> None:
     assert master.returncode in (0, 130), m_err[-2000:]
     assert slave.returncode == 0, s_err[-2000:]
     assert "starting together" in m_err and "start announced" in s_err
+    # the master's loop ran SCHED_FIFO, and the thread that ships its log (it takes the
+    # interpreter lock) one below it, not under the normal scheduler where any process
+    # could preempt it while the loop waits for the lock (lock_holder_priority)
+    if f"SCHED_FIFO priority {RT_PRIORITY} enabled" in m_err:
+        assert policies[master.pid] == (os.SCHED_FIFO, RT_PRIORITY), policies
+        assert (os.SCHED_FIFO, RT_PRIORITY - 1) in policies.values(), policies
+    else:
+        warnings.warn("SCHED_FIFO not permitted here: the threads' priorities are not "
+                      "checked", stacklevel=1)
     assert "relay: stopped after" in r_out, r_out[-2000:]
     summary = json.loads(next(ln for ln in s_out.splitlines()
                               if ln.startswith("SUMMARY "))[8:])

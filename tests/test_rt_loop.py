@@ -327,3 +327,24 @@ def test_cpu_split_parts_add_up_to_the_loop_thread_and_the_process() -> None:
         pytest.approx(split["loop_thread"])
     assert split["other_threads"] == pytest.approx(70.0)
     assert split["process"] == pytest.approx(80 + 60 + 150 + 70)
+
+
+def test_a_helper_that_takes_the_lock_runs_one_below_the_loop() -> None:
+    """lock_holder_priority: one below the loop, never below the class's lowest; and
+    promote_thread moves another thread (by its native id), or says it could not."""
+    import threading
+
+    from common.realtime.rate_loop import lock_holder_priority, promote_thread
+
+    assert lock_holder_priority(50) == 49 and lock_holder_priority(1) == 1
+    assert promote_thread(None, 10) is False
+    go, seen = threading.Event(), []
+    th = threading.Thread(target=lambda: (go.wait(5), seen.append(
+        (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))))
+    th.start()
+    moved = promote_thread(th.native_id, lock_holder_priority(10))
+    go.set()
+    th.join()
+    if not moved:
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert seen == [(os.SCHED_FIFO, 9)]

@@ -490,6 +490,11 @@ class UrdfPoseLogger:
             self._drain()
         self._drain()
 
+    @property
+    def thread_id(self) -> int | None:
+        """The native id of the logger's thread (None when it writes inline)."""
+        return None if self._thread is None else self._thread.native_id
+
     def close(self) -> None:
         """Write what is queued and stop the thread (idempotent)."""
         thread, self._thread = self._thread, None

@@ -880,6 +880,12 @@ class McapLog:
     # -- lifecycle -------------------------------------------------------------------------
 
     @property
+    def sender_thread_id(self) -> int | None:
+        """The native id of the thread that ships the queue (a real-time program raises it
+        just below its loop: :func:`common.realtime.rate_loop.lock_holder_priority`)."""
+        return self._thread.native_id
+
+    @property
     def stats(self) -> dict[str, Any]:
         """Messages and payload bytes accepted so far, messages dropped, backend."""
         pending = list(self._q)

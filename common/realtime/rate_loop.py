@@ -214,6 +214,34 @@ def io_priority(loop_priority: int) -> int:
     return min(loop_priority + 1, top)
 
 
+def lock_holder_priority(loop_priority: int) -> int:
+    """SCHED_FIFO priority of a real-time program's helper threads that take the
+    interpreter lock (the log sender, a URDF arm's pose logger): one below its loop's.
+
+    Under the normal scheduler such a thread could be preempted by any other process
+    while it held the interpreter lock, and the loop, which needs the lock for every
+    tick, waited until the scheduler gave the thread its turn again: a priority
+    inversion of several milliseconds on a busy machine (docs/arm-performance.md,
+    "The interpreter lock"). One below the loop, the loop still preempts it, but
+    nothing of the normal scheduler does, so it gives the lock back within the switch
+    interval. Its work is bounded (a batch of log records every 100 ms, a pose sample
+    at 50 Hz)."""
+    lo = os.sched_get_priority_min(os.SCHED_FIFO) if hasattr(os, "SCHED_FIFO") else 1
+    return max(lo, loop_priority - 1)
+
+
+def promote_thread(native_id: int | None, priority: int) -> bool:
+    """Put the thread ``native_id`` (``threading.Thread.native_id``) under SCHED_FIFO
+    ``priority``; False where not permitted or there is no such thread. Never raises."""
+    if native_id is None or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        return False
+    return True
+
+
 def promote_calling_thread(priority: int) -> bool:
     """Put the calling thread under SCHED_FIFO ``priority``; False where not permitted.
     Never raises."""

@@ -86,6 +86,8 @@ from common.realtime.rate_loop import (
     PriorityBudget,
     RateLoop,
     freeze_gc,
+    lock_holder_priority,
+    promote_thread,
     set_timer_slack,
     try_realtime,
 )
@@ -262,6 +264,12 @@ class RealtimeRunner:
             say(role, try_realtime(program.opts.rt_priority))
             # the subscriber callback's thread above the loop, within a budget
             program.link.queue.charge = PriorityBudget(program.opts.rt_priority).charge
+            # the threads that take the interpreter lock just below it (no priority
+            # inversion through the lock)
+            helper = lock_holder_priority(program.opts.rt_priority)
+            for tid in (getattr(program.log, "sender_thread_id", None),
+                        getattr(self.poses, "thread_id", None)):
+                promote_thread(tid, helper)
         freeze_gc()
         spin_ns = int(program.opts.spin_us * 1e3)
         clocks = self.clocks
