@@ -589,6 +589,8 @@ def _demote() -> None:
 
     Threads and child processes inherit SCHED_FIFO from the control loop that may
     create the log; the writer must never compete with the loop at real-time priority.
+    (A real-time program then raises the sender thread alone to one priority below its
+    loop, which still preempts it: :attr:`McapLog.sender_thread_id`.)
     """
     with contextlib.suppress(AttributeError, OSError):
         if os.sched_getscheduler(0) != os.SCHED_OTHER:
