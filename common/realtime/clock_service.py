@@ -96,9 +96,8 @@ class ClockService:
         self.untrusted_ticks = 0  # ticks whose arrivals were held (no trusted estimate)
         self.negative_delay = 0  # arrivals the receive filter refused as from the future
         self.steps_s: list[float] = []
-        # the loop's tick k falls at true time tick0_true_ns + k tick_period_true_ns
-        # (start_at, loop_period_ns): in the summary, for the review to pair the sides
-        self.tick0_true_ns = 0
+        # the loop's tick k falls at true time zero_ns + k tick_period_true_ns (start_at,
+        # loop_period_ns): in the summary, for the review to pair the sides
         self.tick_period_true_ns = 0
         self.snapshot: tuple[float, float, int, bool] = (0.0, 0.0, 0, False)
         self._lock = threading.Lock()
@@ -140,7 +139,6 @@ class ClockService:
         """The run starts at the true time ``t0_true_ns``: the recorded series count from
         it, and so does a scenario's clock step (``step_at_s``) on both clocks."""
         self.zero_ns = int(t0_true_ns)
-        self.tick0_true_ns = int(t0_true_ns)
         for clock in (self.own, self.peer):
             if clock is not None:
                 clock.start_at(t0_true_ns)
@@ -384,6 +382,6 @@ class ClockService:
                 "dropped_pre_step": self.dropped_pre_step,
                 "negative_delay": self.negative_delay, "untrusted_ticks": self.untrusted_ticks,
                 "err_t": self.err_t, "err_ns": self.err_ns,
-                "tick0_true_ns": self.tick0_true_ns,
+                "tick0_true_ns": self.zero_ns,
                 "tick_period_true_ns": self.tick_period_true_ns,
                 **self.rec, **self.ex}

@@ -231,8 +231,9 @@ def lock_holder_priority(loop_priority: int) -> int:
 
 
 def promote_thread(native_id: int | None, priority: int) -> bool:
-    """Put the thread ``native_id`` (``threading.Thread.native_id``) under SCHED_FIFO
-    ``priority``; False where not permitted or there is no such thread. Never raises."""
+    """Put the thread ``native_id`` (``threading.Thread.native_id``; 0: the calling
+    thread) under SCHED_FIFO ``priority``; False where not permitted or there is no such
+    thread. Never raises."""
     if native_id is None or not hasattr(os, "sched_setscheduler"):
         return False
     try:
@@ -245,13 +246,7 @@ def promote_thread(native_id: int | None, priority: int) -> bool:
 def promote_calling_thread(priority: int) -> bool:
     """Put the calling thread under SCHED_FIFO ``priority``; False where not permitted.
     Never raises."""
-    if not hasattr(os, "sched_setscheduler"):
-        return False
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError:
-        return False
-    return True
+    return promote_thread(0, priority)  # 0: the calling thread
 
 
 class PriorityBudget:

@@ -267,8 +267,7 @@ class RealtimeRunner:
             # the threads that take the interpreter lock just below it (no priority
             # inversion through the lock)
             helper = lock_holder_priority(program.opts.rt_priority)
-            for tid in (getattr(program.log, "sender_thread_id", None),
-                        getattr(self.poses, "thread_id", None)):
+            for tid in (self.log.sender_thread_id, getattr(self.poses, "thread_id", None)):
                 promote_thread(tid, helper)
         freeze_gc()
         spin_ns = int(program.opts.spin_us * 1e3)
