@@ -44,7 +44,7 @@ from typing import Any
 from common.compiled import tree_env
 from common.errors import TeleopError
 from common.net.zenoh_io import free_port
-from common.realtime import DEFAULT_SPIN_US
+from common.realtime import DEFAULT_SPIN_US, write_line
 from common.realtime.proc_cpu import CpuMeter
 
 ROLES = ("relay", "slave", "master")
@@ -139,8 +139,7 @@ class Child:
             if line.startswith("relay: listening"):
                 self.ready.set()
             if echo and line.strip() and not line.startswith("pybullet build time"):
-                print(f"[{self.name}] {line}" if not line.startswith("relay") else line,
-                      file=sys.stderr, flush=True)
+                write_line(f"[{self.name}] {line}" if not line.startswith("relay") else line)
         self.ready.set()
 
     def sample_rss(self) -> None:
@@ -351,8 +350,8 @@ def run_up(o: UpOptions) -> dict[str, Any]:
                              start_ns=t0_ns + 1_000_000_000,
                              end_ns=t0_ns + int((duration - 0.2) * 1e9))
         if not o.quiet:
-            print(f"teleop up: relay on {endpoint}; master and slave start in "
-                  f"{lead_s:g} s and run {duration:g} s -> {out}", file=sys.stderr)
+            write_line(f"teleop up: relay on {endpoint}; master and slave start in "
+                      f"{lead_s:g} s and run {duration:g} s -> {out}")
         tty = sys.stderr.isatty()
         deadline = t0_ns + int((duration + 30.0) * 1e9)
         next_line = time.monotonic()
@@ -371,14 +370,14 @@ def run_up(o: UpOptions) -> dict[str, Any]:
             if not o.quiet and now >= next_line and any(c.status for c in nodes):
                 line = _fmt_status(children)
                 if tty:
-                    print("\r" + line + "   ", end="", file=sys.stderr, flush=True)
+                    write_line("\r" + line + "   ", end="")
                     next_line = now + 0.5
                 else:
-                    print(line, file=sys.stderr, flush=True)
+                    write_line(line)
                     next_line = now + 5.0
             time.sleep(0.1)
         if tty and not o.quiet:
-            print(file=sys.stderr)
+            write_line("")
     finally:
         for name in ("master", "slave", "relay"):
             if name in children:
@@ -448,10 +447,10 @@ def cmd_up(args: Any) -> int:
     print(format_summary(res["metrics"], out, ["master.mcap", "slave.mcap", "relay.mcap"],
                          paper_bounds(sc)))
     if res["interrupted"]:
-        print("teleop up: interrupted", file=sys.stderr)
+        write_line("teleop up: interrupted")
         return 130
     if bad:
-        print(f"teleop up: programs ended with errors: {bad}", file=sys.stderr)
+        write_line(f"teleop up: programs ended with errors: {bad}")
         return 1
     return 0
 

@@ -42,6 +42,7 @@ from common.logs.mcap_log import McapLog
 from common.net.hello import encode_hello, hello_joint_count, is_hello, parse_hello
 from common.net.peer_link import KIND, PEER, PeerLink
 from common.net.wire import StateMsg
+from common.realtime import say
 from common.realtime.options import RtOptions, default_out
 from common.review.run_scenario import SCENARIO_TOML_KEY, scenario_toml, scheme_metadata
 from common.scenario import Scenario, load_scenario, safeguard_warnings
@@ -55,11 +56,6 @@ SETUP_LEAD_NS = 100_000_000
 #: it for both programs, so that either can reconstruct the other's clock (otherwise
 #: each program's start)
 CLOCK_ORIGIN_ENV = "TELEOP_CLOCK_ORIGIN_NS"
-
-
-def say(role: str, text: str) -> None:
-    """One line on stderr, prefixed with the role."""
-    print(f"[{role}] {text}", file=sys.stderr, flush=True)
 
 
 def peak_rss_mb() -> float:

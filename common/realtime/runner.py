@@ -81,7 +81,8 @@ from common.logs.topics import (
 from common.net.peer_link import KIND, PEER
 from common.net.rx_filter import Decoded, RxFilter
 from common.net.wire import StateMsg, encode
-from common.realtime.program import SideProgram, say
+from common.realtime import say
+from common.realtime.program import SideProgram
 from common.realtime.rate_loop import (
     PriorityBudget,
     RateLoop,

@@ -12,9 +12,9 @@ on loopback unless ``--operator-host`` says otherwise.
 
 from __future__ import annotations
 
-import sys
 from typing import Any
 
+from common.realtime import say
 from common.realtime.operator_sources.feedback import OperatorFeedback
 
 __all__ = ["OperatorFeedback", "live_scenario", "start_sources"]
@@ -39,18 +39,17 @@ def start_sources(opts: Any, operator: Any, feedback: OperatorFeedback) -> list[
                                     rt_priority=opts.rt_priority)
             sources.append(server)
             if server.web_port is not None:
-                print(f"[master] operator page: open http://{host}:{server.web_port}/{where}",
-                      file=sys.stderr, flush=True)
+                say("master", f"operator page: open http://{host}:{server.web_port}/{where}")
             if server.foxglove_port is not None:
-                print(f"[master] operator input from the Foxglove app: ws://{host}:"
+                say("master", f"operator input from the Foxglove app: ws://{host}:"
                       f"{server.foxglove_port} (publish on /operator/setpoint or a Twist on "
-                      f"/cmd_vel){where}", file=sys.stderr, flush=True)
+                      f"/cmd_vel){where}")
         if opts.operator_gamepad:
             from common.realtime.operator_sources.gamepad import GamepadSource
 
             pad = GamepadSource(operator)
             sources.append(pad)
-            print(f"[master] operator gamepad: {pad.name}", file=sys.stderr, flush=True)
+            say("master", f"operator gamepad: {pad.name}")
     except BaseException:
         for s in sources:
             s.close()
@@ -69,15 +68,15 @@ def live_scenario(opts: Any, scenario: Any) -> Any:
     kind = scenario.operator.get("kind", "sinusoid_window")
     if not opts.operator_sources:
         if kind == "live":
-            print("[master] warning: [operator] kind = \"live\" without an input source "
+            say("master", "warning: [operator] kind = \"live\" without an input source "
                   "(--operator-web, --operator-foxglove, --operator-gamepad): the hand stays "
-                  "released", file=sys.stderr, flush=True)
+                  "released")
         return scenario
     if kind == "live":
         return scenario
-    print(f"[master] a person drives the master: the scenario's [operator] kind = {kind!r} "
+    say("master", f"a person drives the master: the scenario's [operator] kind = {kind!r} "
           "is replaced by a live operator with the default hand (set [operator] kind = "
-          "\"live\" to tune it)", file=sys.stderr, flush=True)
+          "\"live\" to tune it)")
     table = {"kind": "live"}
     return dataclasses.replace(scenario, operator=table,
                                raw={**scenario.raw, "operator": table})

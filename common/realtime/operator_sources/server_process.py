@@ -37,6 +37,7 @@ from typing import Any
 import orjson
 
 from common.errors import TeleopError
+from common.realtime import say
 from common.realtime.operator_sources.slots import Slot, shared_memory
 from common.realtime.rate_loop import (
     demote_calling_thread,
@@ -193,8 +194,8 @@ class OperatorServer:
         self._proc.wait()
         if not self._stop.is_set():
             self.remote.freeze()
-            print(f"[master] the operator server stopped (exit {self._proc.returncode}): no "
-                  "more input; the hand lets go by its timeout", file=sys.stderr, flush=True)
+            say("master", f"the operator server stopped (exit {self._proc.returncode}): no "
+                "more input; the hand lets go by its timeout")
 
     def close(self) -> None:
         """Stop the child (its stdin closed: it exits) and the view thread."""
