@@ -47,6 +47,8 @@ MODULES = (
     "common.control.playout",
     "common.control.peer_input",
     "common.control.adaptive",
+    "common.control.slotine_li",
+    "common.control.adaptive_model",
     "common.control.generator",
     "common.control.predictors.base",
     "common.control.predictors.proposed",

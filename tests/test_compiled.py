@@ -39,21 +39,26 @@ from common import compiled
 from common.lockstep import run_lockstep
 from common.scenario import load_scenario
 import common.control.node as node
-run_lockstep(load_scenario("paper-sim"), "proposed", Path(sys.argv[1]))
-print(json.dumps({**compiled.build_info(), "node_file": node.__file__}))
+sc = load_scenario(sys.argv[2])
+run_lockstep(sc, "proposed", Path(sys.argv[1]))
+print(json.dumps({**compiled.build_info(), "node_file": node.__file__, "ticks": sc.n_ticks}))
 """
 
 
 @needs_compiled
-def test_compiled_and_pure_builds_log_the_same_numbers_bit_for_bit(tmp_path: Path) -> None:
-    """paper-sim, 15 s of lock-step, once compiled and once from the sources: every value
-    of every high-rate topic of both logs is identical (not merely close)."""
+@pytest.mark.parametrize("scenario", ["paper-sim", "panda-free"])
+def test_compiled_and_pure_builds_log_the_same_numbers_bit_for_bit(tmp_path: Path,
+                                                                   scenario: str) -> None:
+    """paper-sim (15 s, the planar closed form) and panda-free (10 s, the Pinocchio
+    regressor and the n-joint controller) in lock-step, once compiled and once from the
+    sources: every value of every high-rate topic of both logs is identical (not merely
+    close)."""
     from common.logs.mcap_read import read_mcap
 
     builds = {}
     for name, env in (("compiled", {}), ("python", {compiled.PURE_ENV: "1"})):
         out = tmp_path / name
-        proc = _run(_LOCKSTEP, env, args=(str(out),))
+        proc = _run(_LOCKSTEP, env, args=(str(out), scenario))
         assert proc.returncode == 0, proc.stderr
         builds[name] = json.loads(proc.stdout.strip().splitlines()[-1])
         assert builds[name]["build"] == name
@@ -64,7 +69,7 @@ def test_compiled_and_pure_builds_log_the_same_numbers_bit_for_bit(tmp_path: Pat
         assert logs["compiled"].keys() == logs["python"].keys()
         for topic in (f"/{role}/{t}" for t in ("state", "generator", "prediction")):
             a, b = logs["compiled"][topic], logs["python"][topic]
-            assert len(a) == 15000, topic
+            assert len(a) == builds["compiled"]["ticks"], topic
             differ = [i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y]
             assert not differ, f"{topic}: {len(differ)} messages differ, first {a[differ[0]]}"
 

@@ -91,6 +91,9 @@ def test_two_call_regressor_is_the_slotine_li_regressor(models, name: str) -> No
     data = other.createData()
     for q, qd, a, v in random_states(7, 10, seed=13):
         y = m.regressor_array(a, qd, v, q)
+        # the controller's list form (compiled with the engine) gives the same bits
+        np.testing.assert_array_equal(m.regressor_lists(list(a), list(qd), list(v),
+                                                        list(q)), y)
         scale = np.abs(y).max()
         np.testing.assert_allclose(y, m.regressor_array_three_calls(a, qd, v, q), rtol=0,
                                    atol=1e-12 * scale)

@@ -36,7 +36,6 @@ that q has one angle per joint. Pure numbers in and out; the model is built once
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 from typing import Any
 
@@ -44,9 +43,8 @@ import numpy as np
 import pinocchio as pin
 
 from common.control.arm_model import ArmModel, Matrix
+from common.control.slotine_li import TWO_CALL_SCALE, TwoCallRegressor
 
-#: s of the two-call regressor (module doc): 2 s^2 = 1/4
-TWO_CALL_SCALE = math.sqrt(2.0) / 4.0
 #: movable URDF joint types, and the ones a controller drives by default (the chain's)
 MOVABLE_TYPES = ("revolute", "continuous", "prismatic")
 DEFAULT_DRIVEN_TYPES = ("revolute", "continuous")
@@ -176,6 +174,10 @@ class UrdfArmModel(ArmModel):
         self._chain_data: Any = None  # chain_points' own (another thread's) Pinocchio data
         self._zero = np.zeros(self.n)
         self._regressor = pin.computeJointTorqueRegressor
+        #: :meth:`regressor_array` with lists of n in and the same bits out, the
+        #: controller's hot path (:class:`~common.control.slotine_li.TwoCallRegressor`,
+        #: compiled with the engine)
+        self.regressor_lists = TwoCallRegressor(model, self.data, self.n)
         self.effort_limits = tuple(float(v) for v in model.effortLimit)
         self.velocity_limits = tuple(float(v) for v in model.velocityLimit)
 
@@ -192,22 +194,9 @@ class UrdfArmModel(ArmModel):
 
     def regressor_array(self, a: Any, qd: Any, v: Any, q: Any) -> np.ndarray:
         """Y_SL(a, qd, v, q) as an n x n_params array, from two regressor calls (module
-        doc: :data:`TWO_CALL_SCALE`); the arguments as float arrays of n."""
+        doc, :data:`~common.control.slotine_li.TWO_CALL_SCALE`); the arguments as float
+        arrays of n."""
         return self._two_calls(q, (qd + v) * TWO_CALL_SCALE, 0.5 * a, 0.5 * (qd - v))
-
-    def regressor_lists(self, a: list[float], qd: list[float], v: list[float],
-                        q: list[float]) -> np.ndarray:
-        """:meth:`regressor_array` with lists of n in (the controller's hot path: the
-        scaled velocities in one plain loop, then only the arrays Pinocchio reads)."""
-        s = TWO_CALL_SCALE
-        u_sum, a_half, u_diff = [], [], []
-        for j in range(self.n):
-            qdj, vj = qd[j], v[j]
-            u_sum.append((qdj + vj) * s)
-            a_half.append(0.5 * a[j])
-            u_diff.append(0.5 * (qdj - vj))
-        return self._two_calls(np.array(q, dtype=float), np.array(u_sum), np.array(a_half),
-                               np.array(u_diff))
 
     def _two_calls(self, q: np.ndarray, u_sum: np.ndarray, a_half: np.ndarray,
                    u_diff: np.ndarray) -> np.ndarray:
