@@ -133,6 +133,14 @@ def test_up_paper_short_with_malformed_injection(tmp_path: Path) -> None:
     from docs_checks import undocumented_metric_keys
 
     assert undocumented_metric_keys(m) == []
+    # the three programs' CPU from /proc over most of the run, beside the loops' figures
+    cpu = m["realtime"]["cpu_ms_per_s"]
+    assert m["realtime"]["cpu_window_s"] > 3.0
+    for name in ("master", "slave", "relay"):  # a 1 kHz loop costs CPU, two cores at most
+        assert 10 < cpu[name] < 2000, cpu
+    assert cpu["total"] == pytest.approx(sum(cpu[n] for n in (
+        "master", "slave", "relay", "log_writers")))
+    assert f"all {cpu['total']:.0f} ({cpu['total'] / 1e3:.2f} cores)" in output
     # malformed packets were rejected and counted by reason; the run went on
     rej = m["messages"]["slave"]["rejected_by"]
     assert sent[0] > 0

@@ -85,6 +85,15 @@ def test_the_summary_is_short_and_shows_the_paper_metrics_against_their_bounds(
         assert row[-1] == "within"
     assert "m2s 0.5 / 0.5 / 0.5 s" in text  # the lock-step channel's constant 0.5 s
     assert str(run_dir / "master.mcap") in text and str(run_dir / "metrics.json") in text
+    assert "cpu [" not in text  # a lock-step run has no CPU figures of programs
+    # a real-time run's: each program's ms of CPU per s, and all of them in cores
+    cpu = {"master": 512.4, "slave": 498.6, "relay": 301.0, "log_writers": 88.0,
+           "total": 1400.0}
+    text = format_summary({**proposed_metrics, "realtime": {"cpu_ms_per_s": cpu}}, run_dir,
+                          ["master.mcap"], None)
+    line = next(ln for ln in text.splitlines() if ln.startswith("cpu ["))
+    assert line == ("cpu [ms per s of run]: master 512, slave 499, relay 301, log writers 88;"
+                    " all 1400 (1.40 cores)")
 
 
 def test_the_summary_says_what_failed(proposed_metrics: dict, tmp_path: Path) -> None:

@@ -413,6 +413,8 @@ def run_up(o: UpOptions) -> dict[str, Any]:
                               for r, s in result["summaries"].items() if "counters" in s},
             "peer_lost_events": {r: s["counters"]["peer_lost_events"]
                                  for r, s in result["summaries"].items() if "counters" in s},
+            # ms of CPU per s of run from /proc (threads and log writers included)
+            "cpu_ms_per_s": result["cpu_ms_per_s"], "cpu_window_s": result["cpu_window_s"],
         }
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         result["metrics"] = metrics

@@ -37,7 +37,10 @@ RUN_RECORD_DOCS: dict[str, str] = {
     "realtime": "teleop up: ``exit_codes`` of the three programs, ``rss_mb`` (their peak "
                 "memory), ``other_runs`` (other runs seen on the machine), ``stop_s`` (how "
                 "long each took after its signal), ``authenticated``, ``catchup_ticks`` and "
-                "``peer_lost_events`` per program",
+                "``peer_lost_events`` per program, ``cpu_ms_per_s`` (ms of CPU per second "
+                "of run from /proc, threads included: ``master``, ``slave``, ``relay``, "
+                "``log_writers``, ``total``) over ``cpu_window_s`` seconds (from 1 s "
+                "after the start to 0.2 s before the end)",
 }
 
 ROLES = ("master", "slave")
@@ -148,6 +151,13 @@ def _network_lines(metrics: dict[str, Any]) -> list[str]:
         lines.append("loops: " + ", ".join(
             f"{r} missed {loop[r]['missed_frac']:.2%} of ticks, lateness p99 "
             f"{_num(loop[r]['lateness_p99_us'])} us" for r in ROLES if r in loop))
+    cpu = (metrics.get("realtime") or {}).get("cpu_ms_per_s") or {}
+    if cpu.get("total") is not None:
+        parts = [f"{name.replace('_', ' ')} {cpu[name]:.0f}"
+                 for name in ("master", "slave", "relay", "log_writers")
+                 if cpu.get(name) is not None]
+        lines.append(f"cpu [ms per s of run]: {', '.join(parts)}; all {cpu['total']:.0f} "
+                     f"({cpu['total'] / 1e3:.2f} cores)")
     messages = metrics.get("messages") or {}
     if messages:
         lines.append("messages: " + ", ".join(
