@@ -7,12 +7,13 @@
 
 Y Pinocchio's inverse-dynamics regressor (``computeJointTorqueRegressor``; why this is
 M a + C(q, qd) v + g with C in Christoffel form: the module doc of
-:mod:`common.control.urdf_model`). It takes the controller's lists of n and does the same
-floating-point operations as the array form, in the same order, so that both give the same
-bits. It is its own module so that the compiled build (:mod:`common.compiled`) covers it
-without the model's URDF parsing: at seven joints the plain Python around the two calls
-(the scaled velocities, the arrays Pinocchio reads, the combination) cost as much as one
-of the calls. Numbers in and out; Pinocchio's model and data are passed in.
+:mod:`common.control.urdf_model`). It takes the controller's lists of n and gives the
+same bits as the array form: the same floating-point operations in the same order, but
+for the doubling, an addition here and a multiplication there (both exact). It is its own
+module so that the compiled build (:mod:`common.compiled`) covers it without the model's
+URDF parsing: at seven joints the plain Python around the two calls (the scaled
+velocities, the arrays Pinocchio reads, the combination) cost as much as one of the
+calls. Numbers in and out; Pinocchio's model and data are passed in.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class TwoCallRegressor:
             values[n + j] = (qdj + vj) * s
             values[2 * n + j] = 0.5 * a[j]
             values[3 * n + j] = 0.5 * (qdj - vj)
-        x = np.array(values)
+        x = np.array(values, dtype=float)
         q_arr = x[0:n]
         m, d, y = self._model, self._data, self._y
         y_sl = y(m, d, q_arr, x[n:2 * n], x[2 * n:3 * n])  # a new array each call
