@@ -8,12 +8,12 @@
 Y Pinocchio's inverse-dynamics regressor (``computeJointTorqueRegressor``; why this is
 M a + C(q, qd) v + g with C in Christoffel form: the module doc of
 :mod:`common.control.urdf_model`). It takes the controller's lists of n and gives the
-same bits as the array form: the same floating-point operations in the same order, but
-for the doubling, an addition here and a multiplication there (both exact). It is its own
-module so that the compiled build (:mod:`common.compiled`) covers it without the model's
-URDF parsing: at seven joints the plain Python around the two calls (the scaled
-velocities, the arrays Pinocchio reads, the combination) cost as much as one of the
-calls. Numbers in and out; Pinocchio's model and data are passed in.
+same bits as the array form, which scales its arrays with numpy and then calls the same
+:meth:`TwoCallRegressor.two_calls`. It is its own module so that the compiled build
+(:mod:`common.compiled`) covers it without the model's URDF parsing: at seven joints the
+plain Python around the two calls (the scaled velocities, the arrays Pinocchio reads, the
+combination) cost as much as one of the calls. Numbers in and out; Pinocchio's model and
+data are passed in.
 """
 
 from __future__ import annotations
@@ -54,9 +54,13 @@ class TwoCallRegressor:
             values[2 * n + j] = 0.5 * a[j]
             values[3 * n + j] = 0.5 * (qdj - vj)
         x = np.array(values, dtype=float)
-        q_arr = x[0:n]
+        return self.two_calls(x[0:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:])
+
+    def two_calls(self, q: Any, u_sum: Any, a_half: Any, u_diff: Any) -> Any:
+        """2 Y(q, u_sum, a_half) - Y(q, u_diff, 0) from float arrays of n: Y_SL with
+        u_sum = s (qd + v), a_half = a / 2, u_diff = (qd - v) / 2."""
         m, d, y = self._model, self._data, self._y
-        y_sl = y(m, d, q_arr, x[n:2 * n], x[2 * n:3 * n])  # a new array each call
+        y_sl = y(m, d, q, u_sum, a_half)  # a new array each call
         y_sl += y_sl  # times two (exact, and cheaper than a multiplication by 2.0)
-        y_sl -= y(m, d, q_arr, x[3 * n:], self._zero)
+        y_sl -= y(m, d, q, u_diff, self._zero)
         return y_sl

@@ -196,15 +196,8 @@ class UrdfArmModel(ArmModel):
         """Y_SL(a, qd, v, q) as an n x n_params array, from two regressor calls (module
         doc, :data:`~common.control.slotine_li.TWO_CALL_SCALE`); the arguments as float
         arrays of n."""
-        return self._two_calls(q, (qd + v) * TWO_CALL_SCALE, 0.5 * a, 0.5 * (qd - v))
-
-    def _two_calls(self, q: np.ndarray, u_sum: np.ndarray, a_half: np.ndarray,
-                   u_diff: np.ndarray) -> np.ndarray:
-        """2 Y(q, s (qd + v), a / 2) - Y(q, (qd - v) / 2, 0), from the scaled vectors."""
-        m, d, y = self.model, self.data, self._regressor
-        y_sl = 2.0 * y(m, d, q, u_sum, a_half)  # a new array (y returns data's own)
-        y_sl -= y(m, d, q, u_diff, self._zero)
-        return y_sl
+        return self.regressor_lists.two_calls(  # type: ignore[no-any-return]
+            q, (qd + v) * TWO_CALL_SCALE, 0.5 * a, 0.5 * (qd - v))
 
     def regressor_array_three_calls(self, a: Any, qd: Any, v: Any, q: Any) -> np.ndarray:
         """Y_SL by the three-call polarization of the module doc (the reference form the

@@ -86,6 +86,16 @@ class PoseLogger:
         self._next_scene_ns: int | None = None
         self.written = 0
 
+    @property
+    def thread_id(self) -> int | None:
+        """None: it writes in the caller's thread (:class:`~common.logs.arm_log.UrdfPoseLogger`
+        may have a thread of its own)."""
+        return None
+
+    def close(self) -> None:
+        """Nothing to finish: each call has written its messages (as
+        :meth:`~common.logs.arm_log.UrdfPoseLogger.close` finishes its thread's)."""
+
     def write(self, t_ns: int, q: Sequence[float], qd: Sequence[float] | None = None,
               tau: Sequence[float] | None = None) -> bool:
         """Log the arm at joint angles ``q`` if a period has passed; True if written.

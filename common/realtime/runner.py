@@ -268,7 +268,7 @@ class RealtimeRunner:
             # the threads that take the interpreter lock just below it (no priority
             # inversion through the lock)
             helper = lock_holder_priority(program.opts.rt_priority)
-            for tid in (self.log.sender_thread_id, getattr(self.poses, "thread_id", None)):
+            for tid in (self.log.sender_thread_id, self.poses.thread_id):
                 promote_thread(tid, helper)
         freeze_gc()
         spin_ns = int(program.opts.spin_us * 1e3)
@@ -623,9 +623,7 @@ class RealtimeRunner:
         stats.update(missed=catchups, missed_frac=catchups / max(1, ticks.count))
         self.cpu.stop()
         self.counters["sent"] = k
-        close_poses = getattr(self.poses, "close", None)  # a URDF arm's logger thread
-        if close_poses is not None:
-            close_poses()
+        self.poses.close()  # a URDF arm's logger thread, if it has one
         node = self.node
         if self.op_events is not None:  # the person's input counters at the end
             self.operator.emit_status(k * self.dt)  # type: ignore[union-attr]
