@@ -352,6 +352,25 @@ def test_bench_net_layout(tmp_path: Path) -> None:
                                              / lf["lateness_p99_us"])
         assert ratio["missed"] == (None if lf["missed_frac"] == 0 else pytest.approx(
             res["loop"][name]["missed_frac"] / lf["missed_frac"]))
+    # the CPU floor: bare arms and a republisher, before and after, every tick run and
+    # every message crossing it; the lower total is the floor, and it divides the
+    # programs' CPU. The programs do strictly more work per tick than their bare
+    # counterparts (control, filters, logs), so each costs more than its floor.
+    cf = res["cpu_floor"]
+    assert len(cf["runs"]) == 2
+    for run in cf["runs"]:
+        for role in ("master", "slave"):
+            side = run["sides"][role]
+            assert side["ticks"] + side["missed"] >= int(run["seconds"] * 1000) - 1
+            assert side["ticks"] >= 0.95 * run["seconds"] * 1000, (role, side)
+            assert side["received"] >= 0.95 * side["ticks"], (role, side)
+    assert cf["cpu_ms_per_s"]["total"] == min(r["cpu_ms_per_s"]["total"] for r in cf["runs"])
+    cpu = res["cpu_ms_per_s"]
+    for name in ("master", "slave", "relay"):
+        assert 0 < cf["cpu_ms_per_s"][name] < cpu[name], name
+        assert cf["ratio_to_floor"][name] == pytest.approx(cpu[name] / cf["cpu_ms_per_s"][name])
+    assert cf["ratio_to_floor"]["total"] == pytest.approx(cpu["total"]
+                                                         / cf["cpu_ms_per_s"]["total"])
     # stages of the messages matched in the relay's and receivers' logs, in causal order
     st = res["stages"]
     for name in ("send", "hop1", "relay", "hop2", "drain"):

@@ -46,6 +46,14 @@ Runs relay + slave + master (:func:`common.realtime.launcher.run_up`) on the pap
   included (the Zenoh and writer-feeding threads), ``log_writers`` (the programs' MCAP
   writer processes together) and ``total`` (1000 = one core), from ``/proc`` over the run
   after its first second (:mod:`common.realtime.proc_cpu`; ``cpu_window_s`` the window);
+* ``cpu_floor``: the CPU floor (:mod:`common.bench.cpu_floor`): the scenario's two arms
+  stepped at 1 kHz by bare loops that pack, put and unpack their state through a bare
+  republisher, with the programs' spin, priority and transport and nothing of the
+  project, before and after the programs run; the measurement with the lower total, and
+  ``cpu_floor.ratio_to_floor``: each program's CPU over its bare counterpart's, and
+  ``total`` (the programs and their log writers over the floor's three processes). The
+  absolute figures are the machine's as much as the code's (the same code's CPU varies by
+  10-40 % within an hour on the 2-vCPU development machine); the ratio travels;
 * ``cpu_us_per_tick``: each side's CPU per tick split by where it goes (the tick's steps,
   physics, logs, spin and sleep, the other threads: the runner's ``CpuSplit``, over the
   whole loop, from the programs' own CPU clocks);
@@ -238,20 +246,26 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
     """Run the benchmark (``duration`` seconds of real time plus start-up); with ``live``
     the live view runs (``teleop up --live``) and, if the ``websockets`` package is
     installed, a Foxglove client subscribes to all its topics. ``transport_floor``: also
-    measure bare Zenoh's latency and the bare loops before and after (the floors).
+    measure bare Zenoh's latency, the bare loops and the CPU of bare arms before and after
+    (the floors).
     ``scenario``: the run's scenario (its links set to 0 ms), e.g. an arm from a URDF."""
+    from common.bench.cpu_floor import measure_cpu_floor
     from common.bench.loop_floor import measure_loop_floor
     from common.bench.zenoh_floor import measure_floor
 
     overrides = ["link.m2s.delay_ms=0", "link.s2m.delay_ms=0"]
     floor_n = int(min(5.0, max(1.0, duration / 3)) * 1000)
+    cpu_floor_s = min(6.0, max(3.0, duration / 2))  # a CPU window of 2-5 s
 
     floors: list[dict[str, Any]] = []  # the transport's, before and after the run
     loop_floors: list[dict[str, Any]] = []  # the loops', likewise
+    cpu_floors: list[dict[str, Any]] = []  # the CPU of bare arms and a republisher, likewise
 
     def measure_floors() -> None:
         floors.append(measure_floor(floor_n, lowlatency=lowlatency, rt_priority=rt_priority))
         loop_floors.append(measure_loop_floor(floor_n / 1000, rt_priority, spin_us))
+        cpu_floors.append(measure_cpu_floor(scenario, cpu_floor_s, rt_priority, spin_us,
+                                            lowlatency))
 
     if transport_floor:
         measure_floors()
@@ -309,6 +323,7 @@ def bench_net(duration: float = 15.0, out: Path | None = None, lowlatency: bool 
         age["ratio_to_floor"] = {"p50": age["p50_us"] / t["floor_p50_us"],
                                  "p99": age["p99_us"] / t["floor_p99_us"]}
         t["floor_runs"] = floors
+        result["cpu_floor"] = cpu_floor_figures(cpu_floors, result["cpu_ms_per_s"])
     result["cpus"] = os.cpu_count()
     result["exit_codes"] = res["exit_codes"]
     return result
@@ -320,6 +335,22 @@ def loop_floor_figures(measurements: list[dict[str, Any]]) -> dict[str, Any]:
     return {"lateness_p99_us": min(m["lateness_p99_us"] for m in measurements),
             "missed_frac": min(m["missed_frac"] for m in measurements),
             "runs": measurements}
+
+
+def cpu_floor_figures(measurements: list[dict[str, Any]],
+                      program: dict[str, float | None]) -> dict[str, Any]:
+    """The CPU floor: the measurement with the lower total (:mod:`common.bench.cpu_floor`),
+    every measurement (``runs``), and the programs' CPU over it (``ratio_to_floor``: each
+    program's over its bare counterpart's, ``total`` the programs' with their log writers
+    over the floor's three processes; None where a figure is missing)."""
+    best = min(measurements, key=lambda m: m["cpu_ms_per_s"]["total"] or float("inf"))
+    floor = best["cpu_ms_per_s"]
+    ratios: dict[str, float | None] = {}
+    for name in ("master", "slave", "relay", "total"):
+        x, f = program.get(name), floor.get(name)
+        ratios[name] = x / f if x is not None and f else None
+    return {"cpu_ms_per_s": floor, "cpu_window_s": best["cpu_window_s"],
+            "ratio_to_floor": ratios, "runs": measurements}
 
 
 def loop_ratios(program: dict[str, Any], floor: dict[str, Any]) -> dict[str, float | None]:
@@ -348,6 +379,14 @@ def print_net_table(r: dict[str, Any]) -> None:
         print(f"  {'log writers':<22}{'':>53}{_ms(cpu.get('log_writers'))}")
         print(f"  {'all programs':<22}{'':>53}{_ms(cpu.get('total'))}   (1000 ms/s = one "
               f"core; over {r.get('cpu_window_s', 0):.1f} s from /proc)")
+    if cpu and "cpu_floor" in r:
+        cf = r["cpu_floor"]
+        f, ratio = cf["cpu_ms_per_s"], cf["ratio_to_floor"]
+        print(f"  {'floor (bare arms)':<22}  CPU ms/s: master {_ms0(f.get('master'))}, slave "
+              f"{_ms0(f.get('slave'))}, republisher {_ms0(f.get('relay'))}; all "
+              f"{_ms0(f.get('total'))}; ratio all programs / floor {_ratio(ratio['total'])} "
+              f"(master {_ratio(ratio['master'])}, slave {_ratio(ratio['slave'])}, relay "
+              f"{_ratio(ratio['relay'])})")
     for role, split in (r.get("cpu_us_per_tick") or {}).items():
         print(f"  {role + ' CPU us/tick':<22} " + ", ".join(
             f"{name} {split[name]:.0f}" for name in CPU_SPLIT_NAMES if name in split))
@@ -382,6 +421,10 @@ def print_net_table(r: dict[str, Any]) -> None:
 def _ms(x: float | None) -> str:
     """A CPU figure [ms/s] for the table's last column."""
     return f"{'-':>10}" if x is None else f"{x:10.0f}"
+
+
+def _ms0(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f}"
 
 
 def _ratio(x: float | None) -> str:
