@@ -8,8 +8,9 @@ within an hour: the same PyBullet step costs 36-52 us a tick).
 
 Three processes, as ``teleop up`` starts them:
 
-* a *republisher* in the relay's place (it listens, the sides connect): one Zenoh session
-  whose two subscriber callbacks put every payload on the other direction's key;
+* a *republisher* in the relay's place (it listens, the sides connect): the transport
+  floor's (:mod:`common.bench.zenoh_floor`), one Zenoh session whose subscriber callbacks
+  put every payload of each direction on its ``rx`` key;
 * two *bare sides* (master, slave), each for ``seconds``: the scenario's arm in PyBullet
   as the run builds it (:func:`common.world.side.scenario_arm`: the same URDF, joints and
   torque control), the same :class:`~common.realtime.rate_loop.RateLoop` (period, spin,
@@ -25,10 +26,10 @@ The parent samples the three processes' CPU (all their threads) with
 end. :func:`measure_cpu_floor` returns ``{"master", "slave", "relay", "total"}`` in ms
 per s, the window, and each side's ticks and arrivals.
 
-Run as ``python -m common.bench.cpu_floor republisher --listen EP`` or ``... side --role
-R --scenario S --connect EP --seconds T``: each prints ``ready`` when its session is up,
-and a side starts its loop at the CLOCK_MONOTONIC time it then reads on its standard
-input, and prints one JSON line at the end.
+Run as ``python -m common.bench.cpu_floor --role R --scenario S --connect EP --seconds
+T`` it is a bare side: it prints ``ready`` when its session is up, starts its loop at the
+CLOCK_MONOTONIC time it then reads on its standard input, and prints one JSON line at
+the end.
 """
 
 from __future__ import annotations
@@ -49,35 +50,6 @@ SEND_DIR = {"master": "m2s", "slave": "s2m"}
 RECV_DIR = {"master": "s2m", "slave": "m2s"}
 #: CPU is sampled from this long after the common start (start-up is not counted)
 SETTLE_S = 1.0
-
-
-def _republisher_main(a: argparse.Namespace) -> int:
-    import zenoh
-
-    from common.net.zenoh_io import close_session, declare_state_publisher, make_config
-    from common.realtime.rate_loop import set_timer_slack, try_realtime
-
-    sys.setswitchinterval(1e-4)  # as the relay
-    set_timer_slack(1)
-    if a.rt:
-        try_realtime(a.rt)
-    session = zenoh.open(make_config(listen=[a.listen], lowlatency=a.lowlatency))
-    entities: list[Any] = []
-    for d in ("m2s", "s2m"):
-        pub = declare_state_publisher(session, f"{FLOOR_PREFIX}/{d}/rx")
-        entities.append(pub)
-        put = pub.put
-
-        def republish(sample: zenoh.Sample, put: Any = put) -> None:
-            put(sample.payload.to_bytes())
-
-        entities.append(session.declare_subscriber(f"{FLOOR_PREFIX}/{d}/tx", republish))
-    print("ready", flush=True)
-    try:
-        sys.stdin.read()  # until the parent closes the pipe (or dies)
-    finally:
-        close_session(session, *entities)
-    return 0
 
 
 def _side_main(a: argparse.Namespace) -> int:
@@ -172,13 +144,15 @@ def measure_cpu_floor(scenario: str = "paper-sim", seconds: float = 6.0,
     common = (["--lowlatency"] if lowlatency else []) + ["--rt", str(rt_priority)]
     procs: dict[str, subprocess.Popen[str]] = {}
     try:
-        procs["relay"] = subprocess.Popen([*base, "republisher", "--listen", ep, *common],
-                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                          text=True, env=env)
+        pairs = [arg for d in ("m2s", "s2m")
+                 for arg in ("--rx", f"{FLOOR_PREFIX}/{d}/tx", "--tx", f"{FLOOR_PREFIX}/{d}/rx")]
+        procs["relay"] = subprocess.Popen(  # the transport floor's republisher, both ways
+            [sys.executable, "-m", "common.bench.zenoh_floor", "--listen", ep, *pairs,
+             *common], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
         _expect_ready(procs["relay"], "relay")
         for role in ("master", "slave"):
             procs[role] = subprocess.Popen(
-                [*base, "side", "--role", role, "--scenario", scenario, "--connect", ep,
+                [*base, "--role", role, "--scenario", scenario, "--connect", ep,
                  "--seconds", repr(seconds), "--spin-us", repr(spin_us), *common],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
         for role in ("master", "slave"):
@@ -227,21 +201,15 @@ def _expect_ready(proc: subprocess.Popen[str], name: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="cpu_floor")
-    sub = ap.add_subparsers(dest="what", required=True)
-    rep = sub.add_parser("republisher")
-    rep.add_argument("--listen", required=True)
-    side = sub.add_parser("side")
-    side.add_argument("--role", choices=("master", "slave"), required=True)
-    side.add_argument("--scenario", default="paper-sim")
-    side.add_argument("--connect", required=True)
-    side.add_argument("--seconds", type=float, default=6.0)
-    side.add_argument("--spin-us", type=float, default=50.0)
-    for p in (rep, side):
-        p.add_argument("--lowlatency", action="store_true")
-        p.add_argument("--rt", type=int, default=0, help="SCHED_FIFO priority (0: off)")
-    a = ap.parse_args(argv)
-    return _republisher_main(a) if a.what == "republisher" else _side_main(a)
+    ap = argparse.ArgumentParser(prog="cpu_floor", description="one bare side")
+    ap.add_argument("--role", choices=("master", "slave"), required=True)
+    ap.add_argument("--scenario", default="paper-sim")
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--spin-us", type=float, default=50.0)
+    ap.add_argument("--lowlatency", action="store_true")
+    ap.add_argument("--rt", type=int, default=0, help="SCHED_FIFO priority (0: off)")
+    return _side_main(ap.parse_args(argv))
 
 
 if __name__ == "__main__":

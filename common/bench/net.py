@@ -382,9 +382,9 @@ def print_net_table(r: dict[str, Any]) -> None:
     if cpu and "cpu_floor" in r:
         cf = r["cpu_floor"]
         f, ratio = cf["cpu_ms_per_s"], cf["ratio_to_floor"]
-        print(f"  {'floor (bare arms)':<22}  CPU ms/s: master {_ms0(f.get('master'))}, slave "
-              f"{_ms0(f.get('slave'))}, republisher {_ms0(f.get('relay'))}; all "
-              f"{_ms0(f.get('total'))}; ratio all programs / floor {_ratio(ratio['total'])} "
+        print(f"  {'floor (bare arms)':<22}  CPU ms/s: master {_ms(f.get('master'), 0)}, slave "
+              f"{_ms(f.get('slave'), 0)}, republisher {_ms(f.get('relay'), 0)}; all "
+              f"{_ms(f.get('total'), 0)}; ratio all programs / floor {_ratio(ratio['total'])} "
               f"(master {_ratio(ratio['master'])}, slave {_ratio(ratio['slave'])}, relay "
               f"{_ratio(ratio['relay'])})")
     for role, split in (r.get("cpu_us_per_tick") or {}).items():
@@ -418,13 +418,9 @@ def print_net_table(r: dict[str, Any]) -> None:
               f"rejected {m['rejected']}")
 
 
-def _ms(x: float | None) -> str:
-    """A CPU figure [ms/s] for the table's last column."""
-    return f"{'-':>10}" if x is None else f"{x:10.0f}"
-
-
-def _ms0(x: float | None) -> str:
-    return "-" if x is None else f"{x:.0f}"
+def _ms(x: float | None, width: int = 10) -> str:
+    """A CPU figure [ms/s], right-aligned in ``width`` (the table's last column)."""
+    return f"{'-':>{width}}" if x is None else f"{x:{width}.0f}"
 
 
 def _ratio(x: float | None) -> str:

@@ -13,7 +13,9 @@ as master -> relay -> slave, with nothing of the project in between: the floor t
 project's transport figure is divided by.
 
 Run as ``python -m common.bench.zenoh_floor --listen ENDPOINT --rx KEY --tx KEY`` it is
-the republisher (prints ``ready``, exits when its standard input closes).
+the republisher (prints ``ready``, exits when its standard input closes); ``--rx`` and
+``--tx`` repeated in pairs republish several keys from one session (the CPU floor's two
+directions, :mod:`common.bench.cpu_floor`).
 """
 
 from __future__ import annotations
@@ -40,28 +42,34 @@ def _republisher_main(argv: list[str]) -> int:
 
     ap = argparse.ArgumentParser(prog="zenoh_floor")
     ap.add_argument("--listen", required=True)
-    ap.add_argument("--rx", default=FLOOR_TX, help="key to subscribe to")
-    ap.add_argument("--tx", default=FLOOR_RX, help="key to republish on")
+    ap.add_argument("--rx", action="append",
+                    help=f"key to subscribe to (repeated: one per --tx; default {FLOOR_TX})")
+    ap.add_argument("--tx", action="append",
+                    help=f"key to republish the --rx of the same place on (default {FLOOR_RX})")
     ap.add_argument("--lowlatency", action="store_true")
     ap.add_argument("--rt", type=int, default=0, help="SCHED_FIFO priority (0: off)")
     a = ap.parse_args(argv)
+    rx, tx = a.rx or [FLOOR_TX], a.tx or [FLOOR_RX]
+    if len(rx) != len(tx):
+        ap.error(f"{len(rx)} --rx for {len(tx)} --tx: give them in pairs")
     sys.setswitchinterval(1e-4)  # as the relay
     set_timer_slack(1)
     if a.rt:
         try_realtime(a.rt)
     session = zenoh.open(make_config(listen=[a.listen], lowlatency=a.lowlatency))
-    pub = declare_state_publisher(session, a.tx)
-    put = pub.put
+    entities: list[Any] = []
+    for rx_key, tx_key in zip(rx, tx, strict=True):
+        pub = declare_state_publisher(session, tx_key)
 
-    def republish(sample: zenoh.Sample) -> None:
-        put(sample.payload.to_bytes())
+        def republish(sample: zenoh.Sample, put: Any = pub.put) -> None:
+            put(sample.payload.to_bytes())
 
-    sub = session.declare_subscriber(a.rx, republish)
+        entities += [session.declare_subscriber(rx_key, republish), pub]
     print("ready", flush=True)
     try:
         sys.stdin.read()  # until the parent closes the pipe (or dies)
     finally:
-        close_session(session, sub, pub)
+        close_session(session, *entities)
     return 0
 
 
